@@ -1,0 +1,73 @@
+"""Small impure helpers shared by every layer: atomic file writes and JAX's persistent compile cache.
+
+Like ``config``, this module imports nothing else from the package, so any layer may use it.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import tempfile
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+
+
+@contextlib.contextmanager
+def atomic_path(path: str | os.PathLike, suffix: str | None = None) -> Iterator[Path]:
+    """Yield a temporary path beside ``path``; on success rename it onto ``path``, on error delete it.
+
+    A reader never sees a half-written file: either the old file (or none) or the complete new one.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix or path.suffix, dir=path.parent)
+    os.close(fd)
+    tmp = Path(tmp)
+    try:
+        yield tmp
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+def save_npz(path: str | os.PathLike, **arrays) -> Path:
+    """Write an uncompressed NPZ atomically. Object arrays are refused (the file must load without pickle)."""
+    for name, a in arrays.items():
+        if np.asarray(a).dtype == object:
+            raise TypeError(f"{path}: field {name!r} is an object array; NPZ files here never need pickle")
+    with atomic_path(path, suffix=".npz") as tmp:
+        with open(tmp, "wb") as f:
+            np.savez(f, **arrays)
+    return Path(path)
+
+
+def write_text(path: str | os.PathLike, text: str) -> Path:
+    """Write a text file atomically."""
+    with atomic_path(path) as tmp:
+        tmp.write_text(text)
+    return Path(path)
+
+
+def default_cache_dir() -> Path:
+    env = os.environ.get("DTRT_JAX_CACHE")
+    if env:
+        return Path(env)
+    return Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "dtrt_jax" / "jax"
+
+
+def enable_compilation_cache(path: str | os.PathLike | None = None, min_compile_secs: float = 0.5) -> Path:
+    """Turn on JAX's persistent compilation cache (compiles of MJX and the models take 20-40 s on a CPU).
+
+    The directory defaults to ``$DTRT_JAX_CACHE`` or ``~/.cache/dtrt_jax/jax``.
+    """
+    import jax
+
+    cache = Path(path) if path is not None else default_cache_dir()
+    cache.mkdir(parents=True, exist_ok=True)
+    jax.config.update("jax_compilation_cache_dir", str(cache))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", min_compile_secs)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)
+    return cache
