@@ -91,14 +91,15 @@ class DataStats:
         report = evaluate.data_report(ts, self.window)
         _console().print(evaluate.format_data_report(report, title=str(self.file)))
         if self.json is not None:
-            from dtrt_jax.fileio import write_text
             import json
+
+            from dtrt_jax.fileio import write_text
 
             write_text(self.json, json.dumps(report, indent=2))
             _console().print(f"wrote {self.json}")
 
 
-DataCommands = Union[
+DataCommands = Union[  # noqa: UP007 (tyro needs a runtime Union of Annotated types)
     Annotated[DataImportTraj100k, tyro.conf.subcommand("import-traj100k")],
     Annotated[DataGenerateTraj100k, tyro.conf.subcommand("generate-traj100k")],
     Annotated[DataStats, tyro.conf.subcommand("stats")],
@@ -159,7 +160,7 @@ def _progress_callback(label: str):
     return progress
 
 
-Commands = Union[
+Commands = Union[  # noqa: UP007 (tyro needs a runtime Union of Annotated types)
     Annotated[Demo, tyro.conf.subcommand("demo")],
     Annotated[Data, tyro.conf.subcommand("data")],
 ]

@@ -71,15 +71,17 @@ class Traj100kGeneratorConfig:
     substep_jitter: int = 5
     """extra physics steps per sample, U{0..jitter}: the original GUI-mode recording inserted a variable
     number of steps between samples"""
-    servo_gain: float = 1.0
-    """proportional gain of the pose servo, 1/s (twist = gain * pose error)"""
+    servo_gain: float = 0.5
+    """proportional gain of the pose servo, 1/s (twist = gain * pose error). The published generator's servo
+    has gain 1 on an arm whose own velocity loop slows it; on a kinematic body 0.5 gives the original's
+    trajectory lengths and predictor errors (calibration in the README)"""
     twist_noise: float = 0.5
     """elementwise multiplicative twist noise: twist *= 1 + twist_noise * U(-1, 1), fresh every sample"""
     twist_lag_s: float = 0.0
     """time constant of a first-order lag on the commanded twist (the arm's velocity loop); 0 = none"""
-    lateral_amp: float = 0.0
-    """amplitude (m/s) of a smooth low-frequency lateral velocity disturbance, perpendicular-ish to the
-    path (the arm's kinematics bend the path slightly)"""
+    lateral_amp: float = 0.25
+    """amplitude of a smooth low-frequency lateral velocity disturbance perpendicular to the start-target
+    line, as a fraction of the servo's current speed (the arm's kinematics bend the path slightly)"""
     lateral_hz: float = 0.3
     """frequency scale of that disturbance"""
     max_lin_speed: float = 1.7
@@ -119,6 +121,64 @@ class WindowConfig:
 # control: DCGT role allocation (DESIGN §6)
 # --------------------------------------------------------------------------------------------------------
 
+
+@dataclasses.dataclass(frozen=True)
+class DCGTConfig:
+    """DCGT role allocation and the admittance reference model (paper eq. 5-9, DESIGN §6).
+
+    Defaults are the paper's values. Matrices are diagonal here: the diagonals are given, positions first
+    then velocities (``2*dof`` entries) for the state weights, one entry per axis for M, D, K, R (the same
+    value on every axis). Build full-matrix parameters with ``dtrt_jax.control.dcgt.DCGTParams`` directly.
+    """
+
+    dof: int = 3
+    """Cartesian axes of the reference model (3: translation of the end-effector)"""
+    mass: float = 10.0
+    """M per axis, kg"""
+    damping: float = 100.0
+    """D per axis, N s/m"""
+    stiffness: float = 200.0
+    """K per axis, N/m (spring anchored at the blended reference)"""
+    q_hh: tuple[float, ...] = (1.0, 1.0, 1.0, 1e-4, 1e-4, 1e-4)
+    """diagonal of Q_hh (human's weight on the error [e, de]), 2*dof entries"""
+    q_hr: tuple[float, ...] = (0.0,) * 6
+    q_rh: tuple[float, ...] = (0.0,) * 6
+    q_rr: tuple[float, ...] = (1.0, 1.0, 1.0, 1e-4, 1e-4, 1e-4)
+    r_h: float = 5e-4
+    """R_h = r_h * I (human effort weight), 1/N^2"""
+    r_r: float = 1e-4
+    """R_r = r_r * I (robot effort weight), 1/N^2"""
+    alpha: float = 0.3
+    """slope of kappa(||f_h||), 1/N"""
+    kappa_max: float = 0.999
+    """smooth upper bound of kappa; K_p,r grows like (1-kappa)^(-1/2): record it with every result"""
+    norm_eps: float = 1e-3
+    """epsilon of the smooth force norm sqrt(f'f + eps^2) - eps, N (finite gradient at f = 0)"""
+    control_hz: float = 100.0
+    """rate of the admittance loop (gains, closed-loop discretisation)"""
+    predictor_hz: float = 50.0
+    """rate of the intent predictor feeding the references"""
+    solver: str = "diagonal"
+    """CARE solver for the gains: "diagonal" (exact per-axis closed form, needs diagonal M, D, K, Q, R and
+    both players acting through the same input) or "general" (batched structured doubling)"""
+
+    def __post_init__(self) -> None:
+        for name in ("q_hh", "q_hr", "q_rh", "q_rr"):
+            if len(getattr(self, name)) != 2 * self.dof:
+                raise ValueError(
+                    f"DCGTConfig.{name}: needs 2*dof = {2 * self.dof} entries, got {len(getattr(self, name))}"
+                )
+        for name in ("mass", "r_h", "r_r", "control_hz", "predictor_hz"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"DCGTConfig.{name}: must be > 0, got {getattr(self, name)}")
+        if not 0.5 < self.kappa_max < 1.0:
+            raise ValueError(f"DCGTConfig.kappa_max: must lie in (0.5, 1), got {self.kappa_max}")
+        if not self.norm_eps > 0:
+            raise ValueError(f"DCGTConfig.norm_eps: must be > 0, got {self.norm_eps}")
+        if self.solver not in ("diagonal", "general"):
+            raise ValueError(f"DCGTConfig.solver: 'diagonal' or 'general', got {self.solver!r}")
+
+
 # --------------------------------------------------------------------------------------------------------
 # models: DTRT branches and baselines (DESIGN §5)
 # --------------------------------------------------------------------------------------------------------
@@ -130,3 +190,161 @@ class WindowConfig:
 # --------------------------------------------------------------------------------------------------------
 # sim: MJX UR5 pHRC simulation (DESIGN §7)
 # --------------------------------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class UR5Config:
+    """The UR5 (CB-series) model that `dtrt_jax.sim.ur5.make_model` builds with MjSpec (DESIGN §7).
+
+    Kinematics and link masses are UR's published values (fixed in `sim/ur5.py`); these are the choices
+    around them. Joint servos are MuJoCo position actuators (torque = kp (u - q) - kv qd, with the
+    implicit integrator treating kv implicitly) plus gravity compensation routed through the actuators, so
+    the per-joint torque limits (150 N m x3, 28 N m x3) bound servo + gravity torque together.
+    """
+
+    timestep: float = 0.002
+    """physics step, s (500 Hz)"""
+    integrator: str = "implicitfast"
+    """MuJoCo integrator: implicitfast (stiff servo damping integrated implicitly) or euler"""
+    solver_iterations: int = 1
+    """constraint-solver iterations; 1 keeps mjx.step free of while_loop, hence reverse-mode differentiable
+    (contacts only happen in failures, and joint limits are never reached on the task)"""
+    ls_iterations: int = 4
+    """line-search iterations (MJX runs all of them under vmap)"""
+    kp: tuple[float, ...] = (4000.0, 4000.0, 4000.0, 800.0, 800.0, 800.0)
+    """joint servo stiffness, N m/rad"""
+    kv: tuple[float, ...] = (200.0, 200.0, 200.0, 30.0, 30.0, 30.0)
+    """joint servo damping, N m s/rad"""
+    armature: tuple[float, ...] = (0.1, 0.1, 0.1, 0.05, 0.05, 0.05)
+    """reflected rotor inertia of the gear motors, kg m^2"""
+    joint_damping: tuple[float, ...] = (0.5, 0.5, 0.5, 0.1, 0.1, 0.1)
+    """viscous joint friction, N m s/rad"""
+    n_obstacles: int = 2
+    """mocap obstacle capsules in the model; body i is of class i % 2 (0 low, 1 high)"""
+    obstacle_radius: float = 0.04
+    """radius of every obstacle capsule, m"""
+    obstacle_half_length: tuple[float, float] = (0.15, 0.45)
+    """half-length of the cylindrical part of the (low, high) capsules, m; the scene sets the height of
+    the top by sinking the capsule into the floor (the floor does not collide)"""
+    ft_mass: float = 0.3
+    """FT300S force/torque sensor body, kg (75 mm diameter, 37.5 mm)"""
+    handle_mass: float = 0.2
+    """handle below the sensor, kg"""
+    handle_length: float = 0.08
+    """cylindrical length of the handle capsule, m"""
+    handle_radius: float = 0.02
+    collide_floor: bool = False
+    """also collide the tool and wrist with the floor (off: the task never goes near it; saves MJX work)"""
+
+
+@dataclasses.dataclass(frozen=True)
+class InnerControlConfig:
+    """Damped-least-squares differential IK at the control rate, feeding the joint position servos."""
+
+    ik_damping: float = 0.01
+    """lambda of dq = J^T (J J^T + lambda^2 I)^-1 e (m-equivalent)"""
+    ik_iterations: int = 2
+    """DLS iterations per 100 Hz tick, warm-started from the previous joint command"""
+    joint_speed_limit: float = 3.14159
+    """|dq/dt| limit of the joint command, rad/s (UR5: 180 deg/s)"""
+
+
+@dataclasses.dataclass(frozen=True)
+class HumanConfig:
+    """The simulated human (`sim/human.py`); each (lo, hi) is a uniform range sampled per episode."""
+
+    stiffness: tuple[float, float] = (400.0, 1000.0)
+    """K_h of the arm impedance f_h = D_h (xd_h - xd) + K_h (x_h - x) (paper eq. 13), N/m"""
+    damping: tuple[float, float] = (20.0, 50.0)
+    """D_h, N s/m"""
+    reaction_time: tuple[float, float] = (0.15, 0.35)
+    """delay from noticing an obstacle to starting the detour, s"""
+    reaction_distance: tuple[float, float] = (0.30, 0.40)
+    """horizontal distance from the end-effector to an obstacle's surface at which it is noticed, m"""
+    clearance: tuple[float, float] = (0.07, 0.12)
+    """intended clearance of the detour beyond contact (tool against obstacle), m"""
+    ramp_in: tuple[float, float] = (0.5, 0.8)
+    """duration of the minimum-jerk move onto the detour, s"""
+    ramp_out: tuple[float, float] = (0.8, 1.2)
+    """duration of the minimum-jerk return to the nominal path, s"""
+    pass_margin: tuple[float, float] = (0.10, 0.15)
+    """the detour ends when the end-effector is this far past the obstacle's far side along the path, m"""
+    force_limit: float = 60.0
+    """saturation of |f_h|, N"""
+    over_max_top: float = 0.40
+    """obstacles whose top is below this height (m) are passed over, taller ones around"""
+
+
+@dataclasses.dataclass(frozen=True)
+class SensorConfig:
+    """Measured force = sensor reading (handle weight compensated) + bias + white noise, per 100 Hz sample."""
+
+    noise_std: float = 0.3
+    """N per axis"""
+    bias_max: float = 0.5
+    """per-episode bias U(-b, b) per axis, N"""
+
+
+@dataclasses.dataclass(frozen=True)
+class SceneConfig:
+    """The fixed task and the randomised obstacles (`sim/scene.py`)."""
+
+    start: tuple[float, float, float] = (0.45, -0.30, 0.25)
+    """end-effector start in the robot base frame, m"""
+    goal: tuple[float, float, float] = (0.45, 0.30, 0.25)
+    nominal_duration: float = 7.0
+    """duration of the minimum-jerk nominal path start -> goal, s"""
+    n_active: int = 1
+    """obstacles on the path in an avoid episode (at most UR5Config.n_obstacles // 2)"""
+    p_high: float = 0.5
+    """probability that an obstacle is of the high class (passed around) rather than low (passed over)"""
+    along: tuple[float, float] = (0.3, 0.7)
+    """obstacle position as a fraction of the path length"""
+    lateral_jitter: float = 0.01
+    """horizontal offset of the obstacle axis from the path, U(-j, j), m"""
+    low_top: tuple[float, float] = (0.16, 0.22)
+    """height of the top of a low obstacle above the floor, m"""
+    high_top: tuple[float, float] = (0.65, 0.80)
+    min_separation: float = 0.25
+    """minimum distance along the path between two active obstacles, m"""
+
+
+@dataclasses.dataclass(frozen=True)
+class ImpedanceConfig:
+    """Plain impedance (admittance) controller: M e'' + D e' + K e = f_h about the nominal reference.
+
+    Per-axis values as the paper's reference model (DESIGN §6)."""
+
+    mass: float = 10.0
+    damping: float = 100.0
+    stiffness: float = 200.0
+
+
+@dataclasses.dataclass(frozen=True)
+class SimConfig:
+    """One batched pHRC episode (`sim/rollout.py`): rates, length and the parts above."""
+
+    duration: float = 10.0
+    """episode length, s"""
+    physics_hz: int = 500
+    control_hz: int = 100
+    predictor_hz: int = 50
+    goal_tolerance: float = 0.02
+    """the goal counts as reached when |x - goal| < this, m"""
+    record_series: bool = True
+    """keep the 100 Hz time series in the Episode (False: outcomes only, e.g. for benchmarks)"""
+    ur5: UR5Config = UR5Config()
+    inner: InnerControlConfig = InnerControlConfig()
+    human: HumanConfig = HumanConfig()
+    sensor: SensorConfig = SensorConfig()
+    scene: SceneConfig = SceneConfig()
+
+
+@dataclasses.dataclass(frozen=True)
+class PHRCMetricConfig:
+    """Thresholds of the pHRC metrics (DESIGN §8)."""
+
+    f_h_min: float = 1.0
+    """samples with |f_h| below this (N) are left out of theta, I_ASST and mu"""
+    f_r_min: float = 0.1
+    """samples with |f_r| below this (N) are left out of theta, I_ASST and mu"""

@@ -9,7 +9,9 @@ import pytest
 from dtrt_jax.fileio import enable_compilation_cache
 
 # One cache for every test run on this machine; CI starts cold and fills it within the run.
-enable_compilation_cache(os.environ.get("DTRT_JAX_CACHE") or os.path.join(os.path.dirname(__file__), "..", ".jax_cache"))
+enable_compilation_cache(
+    os.environ.get("DTRT_JAX_CACHE") or os.path.join(os.path.dirname(__file__), "..", ".jax_cache")
+)
 
 
 @pytest.fixture

@@ -1,0 +1,277 @@
+"""Windows and features: the RT evaluation protocol (DESIGN §4.1).
+
+- Split by trajectory (``test_fraction``, fixed ``split_seed``).
+- Subsample by ``stride`` (20 Hz -> 10 Hz); training keeps every offset (each trajectory gives ``stride``
+  sequences), the test set uses offset 0.
+- Features ``[p, v, a]``: positions relative to the last observed point, causal backward differences
+  ``v_t = (p_t - p_{t-1}) / dt`` and ``a_t = (v_t - v_{t-1}) / dt``. The first sample of a sequence is
+  repeated before it (the arm starts from rest), so ``v_0 = a_0 = 0``. Never central differences: they
+  read the future.
+- A window is ``t_obs`` observed steps then ``t_fut`` future steps. Training draws one window per sequence
+  at a uniformly random start, per epoch; the test set is every non-overlapping ``t_obs + t_fut`` window.
+- Optional extra per-step channels (e.g. the human force of pHRC data) ride along, sliced the same way.
+
+Everything that touches arrays per epoch is a pure jit-compiled function of ``(key, epoch)``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from dtrt_jax import config as C
+
+HISTORY_PAD = 2
+"""positions needed before a window's first step for its velocity and acceleration"""
+
+
+class Windows(NamedTuple):
+    """A batch of windows. Positions are relative to the last observed point (``origin``), metres.
+
+    past_pos, past_vel, past_acc: (B, T_obs, 3) in m, m/s, m/s^2
+    fut_pos, fut_vel: (B, T_fut, 3) (fut_vel: backward differences, for velocity-predicting models)
+    origin: (B, 3) absolute position of the last observed point
+    past_extra: (B, T_obs, E) extra channels (E may be 0)
+    """
+
+    past_pos: jax.Array
+    past_vel: jax.Array
+    past_acc: jax.Array
+    fut_pos: jax.Array
+    fut_vel: jax.Array
+    origin: jax.Array
+    past_extra: jax.Array
+
+    @property
+    def n(self) -> int:
+        return int(self.past_pos.shape[0])
+
+
+class Sequences(NamedTuple):
+    """Padded sequences at the model's rate. pos: (S, L_max, 3); extra: (S, L_max, E); lengths: (S,)."""
+
+    pos: jax.Array
+    extra: jax.Array
+    lengths: jax.Array
+
+
+class FeatureStats(NamedTuple):
+    """Mean and std of the model input ``[p_rel, v, a, extra]`` (9 + E,) and of the future positions (3,)."""
+
+    in_mean: np.ndarray
+    in_std: np.ndarray
+    fut_std: np.ndarray
+
+
+@dataclasses.dataclass(frozen=True)
+class WindowDataset:
+    """Everything a training or evaluation run needs from one data file.
+
+    train: padded training sequences (every stride offset); test: the fixed test windows;
+    dt: seconds per step at the model's rate; stats: standardisation statistics of the training windows.
+    """
+
+    cfg: C.WindowConfig
+    dt: float
+    rate_hz: float
+    train: Sequences
+    test: Windows
+    stats: FeatureStats
+    train_traj: np.ndarray
+    test_traj: np.ndarray
+
+    @property
+    def n_train_sequences(self) -> int:
+        return int(self.train.lengths.shape[0])
+
+
+def min_length(cfg: C.WindowConfig) -> int:
+    """Fewest samples (at the recording rate) a trajectory needs for one window at stride offset 0."""
+    return cfg.stride * (cfg.t_obs + cfg.t_fut - 1) + 1
+
+
+def split_trajectories(n: int, cfg: C.WindowConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Disjoint (train, test) trajectory indices, a fixed-seed permutation split ``1 - f : f``."""
+    if n < 2:
+        raise ValueError(f"need at least 2 trajectories to split into train and test, got {n}")
+    perm = np.random.default_rng(cfg.split_seed).permutation(n)
+    n_test = min(max(1, int(round(cfg.test_fraction * n))), n - 1)
+    return np.sort(perm[n_test:]), np.sort(perm[:n_test])
+
+
+def subsample(
+    pos_list: list[np.ndarray], extra_list: list[np.ndarray] | None, stride: int, offsets: tuple[int, ...]
+) -> Sequences:
+    """Subsample each (L_i, 3) trajectory at every offset in ``offsets``, pad to a common length.
+
+    Padding repeats the last sample (it is never read: windows stay inside ``lengths``).
+    """
+    seqs, extras = [], []
+    for i, p in enumerate(pos_list):
+        e = extra_list[i] if extra_list is not None else np.zeros((p.shape[0], 0), np.float32)
+        for o in offsets:
+            seqs.append(p[o::stride])
+            extras.append(e[o::stride])
+    lengths = np.array([s.shape[0] for s in seqs], np.int32)
+    L = int(lengths.max()) if len(lengths) else 1
+    E = extras[0].shape[1] if extras else 0
+    pos = np.zeros((len(seqs), L, 3), np.float32)
+    ext = np.zeros((len(seqs), L, E), np.float32)
+    for i, (s, e) in enumerate(zip(seqs, extras, strict=True)):
+        pos[i, : len(s)] = s
+        pos[i, len(s) :] = s[-1]
+        ext[i, : len(s)] = e
+        if len(s):
+            ext[i, len(s) :] = e[-1]
+    return Sequences(pos=pos, extra=ext, lengths=lengths)
+
+
+def causal_derivatives(pos: jax.Array, dt: float) -> tuple[jax.Array, jax.Array]:
+    """Backward-difference velocity and acceleration of (..., T + 2, D) positions -> (..., T, D) each.
+
+    The first two rows are history only (they make ``v`` and ``a`` defined at the first output step).
+    """
+    v = (pos[..., 1:, :] - pos[..., :-1, :]) / dt
+    a = (v[..., 1:, :] - v[..., :-1, :]) / dt
+    return v[..., 1:, :], a
+
+
+def cut_window(
+    pos: jax.Array, extra: jax.Array, start: jax.Array, t_obs: int, t_fut: int, dt: float
+) -> Windows:
+    """The window of one sequence starting at ``start``: pos (L, 3), extra (L, E) -> Windows without batch.
+
+    Reads positions ``start - 2 .. start + t_obs + t_fut - 1``; indices before 0 repeat sample 0.
+    """
+    T = t_obs + t_fut
+    idx = jnp.clip(start - HISTORY_PAD + jnp.arange(T + HISTORY_PAD), 0, pos.shape[0] - 1)
+    p = pos[idx]
+    v, a = causal_derivatives(p, dt)
+    p = p[HISTORY_PAD:]
+    origin = p[t_obs - 1]
+    rel = p - origin
+    return Windows(
+        past_pos=rel[:t_obs],
+        past_vel=v[:t_obs],
+        past_acc=a[:t_obs],
+        fut_pos=rel[t_obs:],
+        fut_vel=v[t_obs:],
+        origin=origin,
+        past_extra=extra[idx[HISTORY_PAD : HISTORY_PAD + t_obs]],
+    )
+
+
+def input_features(w: Windows) -> jax.Array:
+    """Unstandardised model input ``[p_rel, v, a, extra]``: (B, T_obs, 9 + E)."""
+    return jnp.concatenate([w.past_pos, w.past_vel, w.past_acc, w.past_extra], axis=-1)
+
+
+def _cut_batch(seq: Sequences, starts: jax.Array, t_obs: int, t_fut: int, dt: float) -> Windows:
+    return jax.vmap(lambda p, e, s: cut_window(p, e, s, t_obs, t_fut, dt))(seq.pos, seq.extra, starts)
+
+
+def epoch_windows(
+    seq: Sequences, key: jax.Array, epoch: int | jax.Array, cfg: C.WindowConfig, dt: float
+) -> Windows:
+    """One training window per sequence at a uniformly random start, in a random order: (S, ...) arrays.
+
+    A pure function of ``(key, epoch)``: the same pair gives the same windows.
+    """
+    k = jax.random.fold_in(key, epoch)
+    k_start, k_perm = jax.random.split(k)
+    T = cfg.t_obs + cfg.t_fut
+    u = jax.random.uniform(k_start, seq.lengths.shape)
+    starts = jnp.floor(u * (seq.lengths - T + 1)).astype(jnp.int32)
+    w = _cut_batch(seq, starts, cfg.t_obs, cfg.t_fut, dt)
+    perm = jax.random.permutation(k_perm, seq.lengths.shape[0])
+    return jax.tree.map(lambda x: x[perm], w)
+
+
+def epoch_batches(
+    seq: Sequences, key: jax.Array, epoch: int | jax.Array, cfg: C.WindowConfig, dt: float, batch_size: int
+) -> Windows:
+    """:func:`epoch_windows` reshaped into (n_batches, batch_size, ...), the remainder dropped."""
+    w = epoch_windows(seq, key, epoch, cfg, dt)
+    n_b = w.n // batch_size
+    if n_b == 0:
+        raise ValueError(f"batch size {batch_size} exceeds the {w.n} training sequences")
+    return jax.tree.map(lambda x: x[: n_b * batch_size].reshape(n_b, batch_size, *x.shape[1:]), w)
+
+
+def test_windows(seq: Sequences, cfg: C.WindowConfig, dt: float) -> Windows:
+    """Every non-overlapping ``t_obs + t_fut`` window of every sequence, sequence by sequence."""
+    T = cfg.t_obs + cfg.t_fut
+    lengths = np.asarray(seq.lengths)
+    seq_idx = np.concatenate([np.full(int(L) // T, i) for i, L in enumerate(lengths)]).astype(np.int32)
+    starts = np.concatenate([np.arange(int(L) // T) * T for L in lengths]).astype(np.int32)
+    sub = Sequences(pos=seq.pos[seq_idx], extra=seq.extra[seq_idx], lengths=seq.lengths[seq_idx])
+    return jax.jit(_cut_batch, static_argnums=(2, 3, 4))(sub, jnp.asarray(starts), cfg.t_obs, cfg.t_fut, dt)
+
+
+def feature_stats(seq: Sequences, cfg: C.WindowConfig, dt: float, n_epochs: int = 4) -> FeatureStats:
+    """Standardisation statistics over ``n_epochs`` deterministic draws of training windows."""
+    key = jax.random.key(cfg.split_seed)
+    feats, futs = [], []
+    for e in range(n_epochs):
+        w = _epoch_windows_jit(seq, key, e, cfg, dt)
+        feats.append(np.asarray(input_features(w)).reshape(-1, 9 + seq.extra.shape[-1]))
+        futs.append(np.asarray(w.fut_pos).reshape(-1, 3))
+    f = np.concatenate(feats)
+    y = np.concatenate(futs)
+    return FeatureStats(
+        in_mean=f.mean(0).astype(np.float32),
+        in_std=np.maximum(f.std(0), 1e-6).astype(np.float32),
+        fut_std=np.maximum(np.sqrt((y**2).mean(0)), 1e-6).astype(np.float32),
+    )
+
+
+_epoch_windows_jit = jax.jit(epoch_windows, static_argnums=(3, 4))
+
+
+def make_dataset(
+    pos_list: list[np.ndarray],
+    frequency: float,
+    cfg: C.WindowConfig = C.WindowConfig(),
+    extra_list: list[np.ndarray] | None = None,
+) -> WindowDataset:
+    """Split, subsample, and cut the test windows of trajectories recorded at ``frequency`` Hz.
+
+    pos_list: N arrays (L_i, 3) m; extra_list: N arrays (L_i, E) or None. Trajectories too short for one
+    window are refused with their count (drop them before, as the importer does).
+    """
+    if cfg.stride < 1 or cfg.t_obs < 2 or cfg.t_fut < 1:
+        raise ValueError(f"window config needs stride >= 1, t_obs >= 2, t_fut >= 1: {cfg}")
+    need = min_length(cfg)
+    short = [i for i, p in enumerate(pos_list) if p.shape[0] < need]
+    if short:
+        raise ValueError(
+            f"{len(short)} trajectories are shorter than the {need} samples one window needs "
+            f"(first: index {short[0]}, {pos_list[short[0]].shape[0]} samples)"
+        )
+    train_idx, test_idx = split_trajectories(len(pos_list), cfg)
+    dt = cfg.stride / float(frequency)
+    pick = lambda lst, idx: None if lst is None else [lst[i] for i in idx]  # noqa: E731
+    train = subsample(
+        pick(pos_list, train_idx), pick(extra_list, train_idx), cfg.stride, tuple(range(cfg.stride))
+    )
+    # An offset > 0 can leave a sequence one sample short of a window: drop those sequences.
+    T = cfg.t_obs + cfg.t_fut
+    keep = train.lengths >= T
+    train = Sequences(*(np.asarray(x)[keep] for x in train))
+    test_seq = subsample(pick(pos_list, test_idx), pick(extra_list, test_idx), cfg.stride, (0,))
+    train_dev = Sequences(*(jnp.asarray(x) for x in train))
+    stats = feature_stats(train_dev, cfg, dt)
+    return WindowDataset(
+        cfg=cfg,
+        dt=dt,
+        rate_hz=float(frequency) / cfg.stride,
+        train=train_dev,
+        test=test_windows(Sequences(*(jnp.asarray(x) for x in test_seq)), cfg, dt),
+        stats=stats,
+        train_traj=train_idx,
+        test_traj=test_idx,
+    )

@@ -1,0 +1,63 @@
+"""Figures (impure shell: matplotlib, files). Every function writes a PNG atomically and returns its path."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+
+from dtrt_jax.fileio import atomic_path
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def save_figure(fig, path: str | os.PathLike, dpi: int = 130) -> Path:
+    """Save a matplotlib figure atomically as PNG and close it."""
+    plt = _plt()
+    with atomic_path(path, suffix=".png") as tmp:
+        fig.savefig(tmp, dpi=dpi, bbox_inches="tight", format="png")
+    plt.close(fig)
+    return Path(path)
+
+
+def plot_trajectories(ts, path: str | os.PathLike, n: int = 12, seed: int = 0) -> Path:
+    """Sample trajectories of a TrajectorySet: 3-D paths, top view (x-y), and speed over time."""
+    plt = _plt()
+    rng = np.random.default_rng(seed)
+    idx = rng.choice(ts.n, size=min(n, ts.n), replace=False)
+    fig = plt.figure(figsize=(15, 4.6))
+    ax3 = fig.add_subplot(1, 3, 1, projection="3d")
+    ax_top = fig.add_subplot(1, 3, 2)
+    ax_v = fig.add_subplot(1, 3, 3)
+    colors = plt.cm.viridis(np.linspace(0, 1, len(idx)))
+    for c, i in zip(colors, idx, strict=True):
+        p = ts.positions(int(i))
+        t = np.arange(len(p)) / ts.frequency
+        ax3.plot(p[:, 0], p[:, 1], p[:, 2], color=c, lw=1.2)
+        ax3.scatter(*p[0], color=c, marker="o", s=12)
+        ax3.scatter(*p[-1], color=c, marker="x", s=18)
+        ax_top.plot(p[:, 0], p[:, 1], color=c, lw=1.2)
+        ax_top.scatter(p[-1, 0], p[-1, 1], color=c, marker="x", s=18)
+        speed = np.linalg.norm(np.diff(p, axis=0), axis=1) * ts.frequency
+        ax_v.plot(t[1:], speed, color=c, lw=1.0)
+    ax3.set_xlabel("x [m]")
+    ax3.set_ylabel("y [m]")
+    ax3.set_zlabel("z [m]")
+    ax3.set_title("end-effector paths (o start, x end)")
+    ax_top.set_aspect("equal")
+    ax_top.set_xlabel("x [m]")
+    ax_top.set_ylabel("y [m]")
+    ax_top.set_title("top view")
+    ax_v.set_xlabel("time [s]")
+    ax_v.set_ylabel("speed [m/s]")
+    ax_v.set_title(f"speed ({ts.frequency} Hz samples)")
+    fig.suptitle(f"{len(idx)} of {ts.n} trajectories ({ts.source})")
+    return save_figure(fig, path)
