@@ -137,6 +137,295 @@ class Demo:
 
 
 # --------------------------------------------------------------------------------------------------------
+# dtrt control ...
+# --------------------------------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class ControlGains:
+    """Role weight κ(‖f_h‖) and the DCGT feedback gains per axis (paper eq. 7-8) at given force magnitudes."""
+
+    force: tuple[float, ...] = (0.0, 5.0, 10.0, 20.0, 30.0)
+    """human force magnitudes ‖f_h‖, N"""
+    dcgt: Annotated[C.DCGTConfig, tyro.conf.arg(name="")] = C.DCGTConfig()
+    float64: bool = False
+    """compute in float64 (default: float32, as the controller runs)"""
+
+    def run(self) -> None:
+        import jax
+
+        if self.float64:
+            jax.config.update("jax_enable_x64", True)
+        import jax.numpy as jnp
+        import numpy as np
+        from rich.table import Table
+
+        from dtrt_jax.control import dcgt, riccati
+
+        forces = np.asarray(self.force, np.float64)
+        if forces.size == 0 or not np.all(np.isfinite(forces)) or np.any(forces < 0):
+            raise ValueError(f"--force: need finite magnitudes >= 0 N, got {list(self.force)}")
+        dtype = jnp.float64 if self.float64 else jnp.float32
+        params = dcgt.DCGTParams.from_config(self.dcgt, dtype)
+        f = np.zeros((forces.size, self.dcgt.dof))
+        f[:, 0] = forces
+        kappa, omk = dcgt.params_role_weights(params, jnp.asarray(f, dtype))
+        gains = dcgt.feedback_gains(params, kappa, omk, solver=self.dcgt.solver)
+        if self.dcgt.solver == "general":
+            A, _, _ = dcgt.reference_model(params.mass, params.damping, params.stiffness)
+            q_k, _, _ = dcgt.shared_cost(params, kappa, omk)
+            info = riccati.care_diagnostics(A, dcgt.input_weight(params, kappa, omk), q_k, gains.P)
+            riccati.raise_if_failed(info, "dtrt control gains")
+        ax = {k: np.asarray(v) for k, v in dcgt.axis_gains(gains)._asdict().items()}
+        if not all(np.all(np.isfinite(v)) for v in ax.values()):
+            raise ValueError("dtrt control gains: non-finite gains (check the DCGT parameters)")
+        same = all(np.allclose(v, v[:, :1], rtol=1e-6, atol=0) for v in ax.values())
+        table = Table(
+            title=f"DCGT gains {'(equal on every axis) ' if same else 'per axis '}"
+            f"({self.dcgt.solver} solver, {np.dtype(dtype).name})",
+            caption=_dcgt_caption(self.dcgt),
+        )
+        cols = ("‖f_h‖\n[N]", "κ", "1−κ") + (() if same else ("axis",))
+        for col in cols + ("K_p,h\n[N/m]", "K_d,h\n[N s/m]", "K_p,r\n[N/m]", "K_d,r\n[N s/m]"):
+            table.add_column(col, justify="right", no_wrap=True)
+        kap, om = np.asarray(kappa), np.asarray(omk)
+        for i, fi in enumerate(forces):
+            for a in [0] if same else range(self.dcgt.dof):
+                table.add_row(
+                    f"{fi:g}",
+                    f"{kap[i]:.5g}",
+                    f"{om[i]:.4g}",
+                    *(() if same else ("xyzabc"[a] if self.dcgt.dof <= 6 else str(a),)),
+                    *(f"{ax[k][i, a]:.5g}" for k in ("kp_h", "kd_h", "kp_r", "kd_r")),
+                )
+        _console().print(table)
+
+
+@dataclasses.dataclass(frozen=True)
+class ControlStability:
+    """Spectral radius of one 100 Hz admittance tick per force: the exact closed-loop discretisation used by
+    the controller against the open-loop hold of f_r (which diverges once K_r is stiff enough, DESIGN §6)."""
+
+    force: tuple[float, ...] = (0.0, 20.0, 40.0, 48.0, 60.0, 100.0, 300.0)
+    """human force magnitudes ‖f_h‖, N"""
+    dcgt: Annotated[C.DCGTConfig, tyro.conf.arg(name="")] = C.DCGTConfig()
+
+    def run(self) -> None:
+        import jax
+
+        jax.config.update("jax_enable_x64", True)  # kappa_max close to 1 needs the resolution
+        import jax.numpy as jnp
+        import numpy as np
+        import scipy.linalg
+        from rich.table import Table
+
+        from dtrt_jax.control import admittance, dcgt
+
+        forces = np.asarray(self.force, np.float64)
+        if forces.size == 0 or not np.all(np.isfinite(forces)) or np.any(forces < 0):
+            raise ValueError(f"--force: need finite magnitudes >= 0 N, got {list(self.force)}")
+        params = dcgt.DCGTParams.from_config(self.dcgt, jnp.float64)
+        f = np.zeros((forces.size, self.dcgt.dof))
+        f[:, 0] = forces
+        kappa, omk = dcgt.params_role_weights(params, jnp.asarray(f))
+        gains = dcgt.feedback_gains(params, kappa, omk, solver=self.dcgt.solver)
+        A, b_h, b_r = (
+            np.asarray(x) for x in dcgt.reference_model(params.mass, params.damping, params.stiffness)
+        )
+        dt = 1.0 / self.dcgt.control_hz
+        n = A.shape[0]
+        phi_cl, _ = admittance.closed_loop_transition(jnp.asarray(A) - jnp.asarray(b_r) @ gains.K_r, b_h, dt)
+        big = scipy.linalg.expm(np.block([[A, b_r], [np.zeros((b_r.shape[1], n + b_r.shape[1]))]]) * dt)
+        table = Table(
+            title=f"spectral radius of one {self.dcgt.control_hz:g} Hz tick", caption=_dcgt_caption(self.dcgt)
+        )
+        for col in ("‖f_h‖\n[N]", "1−κ", "K_p,r\n[N/m]", "closed loop\n(used)", "open-loop hold\nof f_r"):
+            table.add_column(col, justify="right")
+        kp_r = np.asarray(dcgt.axis_gains(gains).kp_r)
+        for i, fi in enumerate(forces):
+            rho_cl = np.abs(np.linalg.eigvals(np.asarray(phi_cl[i]))).max()
+            rho_ol = np.abs(np.linalg.eigvals(big[:n, :n] - big[:n, n:] @ np.asarray(gains.K_r[i]))).max()
+            mark = " (diverges)" if rho_ol > 1 else ""
+            table.add_row(
+                f"{fi:g}", f"{float(omk[i]):.4g}", f"{kp_r[i, 0]:.5g}", f"{rho_cl:.4f}", f"{rho_ol:.4f}{mark}"
+            )
+        _console().print(table)
+
+
+def _dcgt_caption(cfg: C.DCGTConfig) -> str:
+    return (
+        f"α = {cfg.alpha:g} 1/N, κ_max = {cfg.kappa_max:.10g}; M, D, K = {cfg.mass:g}, {cfg.damping:g}, "
+        f"{cfg.stiffness:g} per axis"
+    )
+
+
+ControlCommands = Union[  # noqa: UP007 (tyro needs a runtime Union of Annotated types)
+    Annotated[ControlGains, tyro.conf.subcommand("gains")],
+    Annotated[ControlStability, tyro.conf.subcommand("stability")],
+]
+
+
+@dataclasses.dataclass(frozen=True)
+class Control:
+    """DCGT role allocation and the CARE solver."""
+
+    cmd: tyro.conf.OmitSubcommandPrefixes[ControlCommands]
+
+    def run(self) -> None:
+        self.cmd.run()
+
+
+# --------------------------------------------------------------------------------------------------------
+# dtrt train | evaluate | predict
+# --------------------------------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class Train:
+    """Train a trajectory model on a data file (checkpoints, meta.json and log.jsonl in --out)."""
+
+    data: Path
+    out: Path
+    model: str = "dtrt"
+    """model name: dtrt (baselines join as they land)"""
+    dtrt: C.DTRTConfig = C.DTRTConfig()
+    train: C.TrainConfig = C.TrainConfig()
+    window: C.WindowConfig = C.WindowConfig()
+    resume: bool = True
+    """continue from --out's last checkpoint if its configuration matches"""
+
+    def run(self) -> None:
+        from dtrt_jax.data import traj100k
+        from dtrt_jax.fileio import enable_compilation_cache
+        from dtrt_jax.training import evaluate, train
+
+        enable_compilation_cache()
+        model_cfg = getattr(self, self.model, None)
+        if model_cfg is None:
+            _fail(f"unknown model {self.model!r}")
+        ts = traj100k.load(self.data)
+        ds = evaluate.dataset_from_file(ts, self.window)
+        con = _console()
+        con.print(
+            f"{self.model}: {ds.n_train_sequences} training sequences, {ds.val.n} validation and {ds.test.n} "
+            f"test windows at {ds.rate_hz:g} Hz"
+        )
+        info = {"file": str(self.data), "source": ts.source, "n_trajectories": ts.n, "generator": ts.config}
+        result = train.train(
+            self.model, model_cfg, self.train, ds, self.out, data_info=info, resume=self.resume,
+            progress=_train_progress(),
+        )
+        best = result.best.get("metrics", {})
+        con.print(
+            f"done: {result.steps} steps in {result.seconds:.0f} s ({result.steps_per_second:.1f} steps/s); best "
+            f"validation ML ADE/FDE {best.get('ml_ade_mm', float('nan')):.2f}/{best.get('ml_fde_mm', float('nan')):.2f} mm"
+            f" at step {result.best.get('step')} -> {self.out}"
+        )
+
+
+@dataclasses.dataclass(frozen=True)
+class Evaluate:
+    """ML and best-of-20 ADE/FDE (mm) of a checkpoint on a data file's test windows."""
+
+    checkpoint: Path
+    data: Path
+    json: Path | None = None
+    n_samples: int = 20
+
+    def run(self) -> None:
+        import json
+
+        from rich.table import Table
+
+        from dtrt_jax.data import traj100k
+        from dtrt_jax.fileio import enable_compilation_cache, write_text
+        from dtrt_jax.training import evaluate
+
+        enable_compilation_cache()
+        r = evaluate.evaluate_checkpoint(self.checkpoint, traj100k.load(self.data), self.n_samples)
+        p = r["protocol"]
+        t = Table(title=f"{r['model']} on {self.data}: {r['n_windows']} test windows, {p['rate_hz']:g} Hz, "
+                        f"{p['t_obs']} -> {p['t_fut']}")
+        for col in ("", "ADE mm", "FDE mm"):
+            t.add_column(col, justify="right" if col else "left")
+        for name in ("most_likely", f"best_of_{self.n_samples}"):
+            if name in r:
+                t.add_row(name, f"{r[name]['ade_mm']:.2f}", f"{r[name]['fde_mm']:.2f}")
+        _console().print(t)
+        if self.json is not None:
+            write_text(self.json, json.dumps(r, indent=2))
+
+
+@dataclasses.dataclass(frozen=True)
+class Predict:
+    """Predict the future of one observed history (CSV with x,y,z columns, or NPZ with `positions`)."""
+
+    checkpoint: Path
+    history: Path
+    out: Path | None = None
+    """write most_likely (T_fut, 3), samples (n, T_fut, 3) and the history to this NPZ"""
+    n: int = 20
+    seed: int = 0
+    plot: Path | None = None
+    """draw history, most-likely prediction and samples to this PNG"""
+
+    def run(self) -> None:
+        import jax
+        import numpy as np
+        from rich.table import Table
+
+        from dtrt_jax import load_predictor
+        from dtrt_jax.data.history import read_history
+        from dtrt_jax.fileio import save_npz
+
+        pred = load_predictor(self.checkpoint)
+        pos, extra = read_history(self.history)
+        ml = pred.most_likely(pos, extra)
+        samples = pred.sample(pos, jax.random.key(self.seed), self.n, extra) if pred.probabilistic else None
+        t = Table(title=f"most likely future ({pred.rate_hz:g} Hz, m)")
+        for col in ("step", "x", "y", "z"):
+            t.add_column(col, justify="right")
+        for k, row in enumerate(ml, 1):
+            t.add_row(str(k), *(f"{v:.4f}" for v in row))
+        _console().print(t)
+        if self.out is not None:
+            arrays = {"history": pos, "most_likely": ml}
+            if samples is not None:
+                arrays["samples"] = samples
+            save_npz(self.out, **arrays)
+            _console().print(f"wrote {self.out}")
+        if self.plot is not None:
+            from dtrt_jax import plots
+
+            plots.plot_prediction(pos, ml, samples if samples is not None else np.zeros((0, *ml.shape)), self.plot)
+            _console().print(f"wrote {self.plot}")
+
+
+def _train_progress():
+    """Progress bar for training: step/total with the latest loss and validation ADE."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+    state: dict = {"val": ""}
+
+    def progress(step: int, total: int, record: dict) -> None:
+        if "bar" not in state:
+            state["bar"] = Progress(
+                TextColumn("train"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
+                TextColumn("{task.fields[info]}"),
+            )
+            state["bar"].start()
+            state["task"] = state["bar"].add_task("train", total=total, info="")
+        if "ml_ade_mm" in record:
+            state["val"] = f" val ML ADE {record['ml_ade_mm']:.2f} mm"
+        info = f"loss {record.get('loss', float('nan')):.3f}{state['val']}"
+        state["bar"].update(state["task"], completed=step, info=info)
+        if step >= total:
+            state["bar"].stop()
+
+    return progress
+
+
+# --------------------------------------------------------------------------------------------------------
 # shared helpers
 # --------------------------------------------------------------------------------------------------------
 
@@ -163,6 +452,10 @@ def _progress_callback(label: str):
 Commands = Union[  # noqa: UP007 (tyro needs a runtime Union of Annotated types)
     Annotated[Demo, tyro.conf.subcommand("demo")],
     Annotated[Data, tyro.conf.subcommand("data")],
+    Annotated[Control, tyro.conf.subcommand("control")],
+    Annotated[Train, tyro.conf.subcommand("train")],
+    Annotated[Evaluate, tyro.conf.subcommand("evaluate")],
+    Annotated[Predict, tyro.conf.subcommand("predict")],
 ]
 
 

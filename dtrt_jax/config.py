@@ -113,8 +113,11 @@ class WindowConfig:
     stride: int = 2
     """subsample the recording by this factor (20 Hz -> 10 Hz); training uses every offset"""
     test_fraction: float = 0.1
+    val_fraction: float = 0.02
+    """share of the training trajectories held out for validation (best-checkpoint selection); the test
+    split is never looked at during training"""
     split_seed: int = 0
-    """seed of the by-trajectory train/test split"""
+    """seed of the by-trajectory train/validation/test split"""
 
 
 # --------------------------------------------------------------------------------------------------------
@@ -183,9 +186,66 @@ class DCGTConfig:
 # models: DTRT branches and baselines (DESIGN §5)
 # --------------------------------------------------------------------------------------------------------
 
+
+@dataclasses.dataclass(frozen=True)
+class TransformerCVAEConfig:
+    """One DTRT branch: a Transformer CVAE with a per-step GMM head (DESIGN §5.1)."""
+
+    d_model: int = 64
+    d_pos: int = 16
+    """sinusoidal positional-encoding channels concatenated to the projected features"""
+    n_heads: int = 4
+    d_ff: int = 128
+    n_past_layers: int = 2
+    n_future_layers: int = 1
+    n_decoder_layers: int = 2
+    latent_dim: int = 16
+    conv_kernel: int = 3
+    """temporal convolution over the past, combined with Z as the decoder's input"""
+    n_components: int = 4
+    covariance: str = "diag"
+    """GMM covariance per component: "diag" or "full" (Cholesky)"""
+    absolute_position: bool = False
+    """append standardised absolute positions to the inputs (pHRC branches, DESIGN §4.2)"""
+    w_kl: float = 1.0
+    w_nll: float = 1.0
+    kl_anneal_steps: int = 2000
+    """w_kl ramps linearly from 0 over this many steps"""
+    free_bits: float = 0.5
+    """floor (nats) under the batch-mean KL: below it the KL term has no gradient"""
+
+
+@dataclasses.dataclass(frozen=True)
+class DTRTConfig:
+    """DTRT: a robot branch on obstacle-free motion ([x, ẋ] features) and a human branch on guided motion
+    ([x, ẋ, f_h]); on Traj100k only the robot branch exists (no force)."""
+
+    branch: TransformerCVAEConfig = TransformerCVAEConfig()
+    role: str = "robot"
+    """which branch this checkpoint is: "robot" or "human" (the human branch reads the extra channels)"""
+
 # --------------------------------------------------------------------------------------------------------
 # training
 # --------------------------------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    """Optimisation (optax AdamW, warm-up + cosine decay, global-norm clipping) and bookkeeping."""
+
+    seed: int = 0
+    batch_size: int = 256
+    epochs: int = 40
+    lr: float = 1e-3
+    warmup_steps: int = 500
+    weight_decay: float = 1e-4
+    clip_norm: float = 1.0
+    steps_per_call: int = 50
+    """training steps fused into one compiled call (lax.scan): one dispatch per outer step"""
+    eval_every: int = 1000
+    """evaluate on the validation windows and checkpoint every this many steps"""
+    eval_samples: int = 20
+    """N of the best-of-N validation metric"""
 
 # --------------------------------------------------------------------------------------------------------
 # sim: MJX UR5 pHRC simulation (DESIGN §7)
@@ -259,16 +319,20 @@ class HumanConfig:
     """D_h, N s/m"""
     reaction_time: tuple[float, float] = (0.15, 0.35)
     """delay from noticing an obstacle to starting the detour, s"""
-    reaction_distance: tuple[float, float] = (0.30, 0.40)
-    """horizontal distance from the end-effector to an obstacle's surface at which it is noticed, m"""
+    reaction_distance: tuple[float, float] = (0.25, 0.35)
+    """distance along the path from the robot's leading wrist/tool part to an obstacle's surface at which the
+    human notices it, m"""
     clearance: tuple[float, float] = (0.07, 0.12)
     """intended clearance of the detour beyond contact (tool against obstacle), m"""
     ramp_in: tuple[float, float] = (0.5, 0.8)
     """duration of the minimum-jerk move onto the detour, s"""
     ramp_out: tuple[float, float] = (0.8, 1.2)
     """duration of the minimum-jerk return to the nominal path, s"""
-    pass_margin: tuple[float, float] = (0.10, 0.15)
-    """the detour ends when the end-effector is this far past the obstacle's far side along the path, m"""
+    pass_margin: tuple[float, float] = (0.04, 0.08)
+    """the detour ends when the robot's trailing wrist/tool part is this far past the obstacle's far side
+    along the path, m"""
+    visual_gain: tuple[float, float] = (2.0, 4.0)
+    """k_v of the human's visual correction of the detour offset, 1/s (see `sim/human.py`)"""
     force_limit: float = 60.0
     """saturation of |f_h|, N"""
     over_max_top: float = 0.40
@@ -289,17 +353,18 @@ class SensorConfig:
 class SceneConfig:
     """The fixed task and the randomised obstacles (`sim/scene.py`)."""
 
-    start: tuple[float, float, float] = (0.45, -0.30, 0.25)
+    start: tuple[float, float, float] = (0.45, -0.35, 0.25)
     """end-effector start in the robot base frame, m"""
-    goal: tuple[float, float, float] = (0.45, 0.30, 0.25)
+    goal: tuple[float, float, float] = (0.45, 0.35, 0.25)
     nominal_duration: float = 7.0
-    """duration of the minimum-jerk nominal path start -> goal, s"""
+    """duration of the minimum-jerk nominal path start -> goal, s (0.7 m: mean speed 0.1 m/s)"""
     n_active: int = 1
     """obstacles on the path in an avoid episode (at most UR5Config.n_obstacles // 2)"""
     p_high: float = 0.5
     """probability that an obstacle is of the high class (passed around) rather than low (passed over)"""
-    along: tuple[float, float] = (0.3, 0.7)
-    """obstacle position as a fraction of the path length"""
+    along: tuple[float, float] = (0.3, 0.6)
+    """obstacle position as a fraction of the path length (the UR5's wrist trails ~0.15 m behind the tool on
+    a sideways path, so obstacles near the goal would touch the arm at the goal itself)"""
     lateral_jitter: float = 0.01
     """horizontal offset of the obstacle axis from the path, U(-j, j), m"""
     low_top: tuple[float, float] = (0.16, 0.22)

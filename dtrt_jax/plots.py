@@ -61,3 +61,36 @@ def plot_trajectories(ts, path: str | os.PathLike, n: int = 12, seed: int = 0) -
     ax_v.set_title(f"speed ({ts.frequency} Hz samples)")
     fig.suptitle(f"{len(idx)} of {ts.n} trajectories ({ts.source})")
     return save_figure(fig, path)
+
+
+def plot_prediction(history: np.ndarray, most_likely: np.ndarray, samples: np.ndarray, path) -> Path:
+    """History (T, 3), most-likely future (T_fut, 3) and samples (N, T_fut, 3): top and side views."""
+    plt = _plt()
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.8))
+    for ax, (i, j, name) in zip(axes, ((0, 1, "top view (x-y)"), (0, 2, "side view (x-z)")), strict=True):
+        for s in samples:
+            ax.plot(
+                np.r_[history[-1, i], s[:, i]],
+                np.r_[history[-1, j], s[:, j]],
+                color="tab:orange",
+                alpha=0.25,
+                lw=0.8,
+            )
+        ax.plot(history[:, i], history[:, j], "o-", color="k", ms=3, lw=1.2, label="history")
+        ax.plot(
+            np.r_[history[-1, i], most_likely[:, i]],
+            np.r_[history[-1, j], most_likely[:, j]],
+            "s-",
+            color="tab:blue",
+            ms=3,
+            lw=1.5,
+            label="most likely",
+        )
+        if len(samples):
+            ax.plot([], [], color="tab:orange", alpha=0.6, label=f"{len(samples)} samples")
+        ax.set_title(name)
+        ax.set_xlabel("xyz"[i] + " [m]")
+        ax.set_ylabel("xyz"[j] + " [m]")
+        ax.set_aspect("equal", adjustable="datalim")
+    axes[0].legend(loc="best", fontsize=8)
+    return save_figure(fig, path)

@@ -72,12 +72,17 @@ def dataset():
 
 def test_split_disjoint_and_complete(dataset):
     ds, lengths = dataset
-    train, test = set(ds.train_traj.tolist()), set(ds.test_traj.tolist())
-    assert not train & test and train | test == set(range(len(lengths)))
-    assert len(test) == round(0.1 * len(lengths))
-    a, b = windows.split_trajectories(len(lengths), CFG)
-    np.testing.assert_array_equal(a, ds.train_traj)
-    np.testing.assert_array_equal(b, ds.test_traj)
+    train, val, test = (set(x.tolist()) for x in (ds.train_traj, ds.val_traj, ds.test_traj))
+    assert not train & test and not train & val and not val & test
+    assert train | val | test == set(range(len(lengths)))
+    assert len(test) == round(0.1 * len(lengths)) and len(val) >= 1
+    for a, b in zip(
+        windows.split_trajectories(len(lengths), CFG), (ds.train_traj, ds.val_traj, ds.test_traj)
+    ):
+        np.testing.assert_array_equal(a, b)
+    # The test set does not move when the validation share changes.
+    _, _, test2 = windows.split_trajectories(len(lengths), dataclasses.replace(CFG, val_fraction=0.3))
+    np.testing.assert_array_equal(test2, ds.test_traj)
 
 
 def test_window_counts(dataset):
@@ -86,6 +91,7 @@ def test_window_counts(dataset):
     # Test: offset 0 only, floor(len_10Hz / 20) windows each.
     expect_test = sum(len(range(0, lengths[i], 2)) // T for i in ds.test_traj)
     assert ds.test.n == expect_test
+    assert ds.val.n == sum(len(range(0, lengths[i], 2)) // T for i in ds.val_traj)
     # Train: both offsets, sequences shorter than one window dropped.
     seq_lengths = [len(range(o, lengths[i], 2)) for i in ds.train_traj for o in (0, 1)]
     assert ds.n_train_sequences == sum(L >= T for L in seq_lengths)

@@ -29,6 +29,16 @@ HISTORY_PAD = 2
 """positions needed before a window's first step for its velocity and acceleration"""
 
 
+class History(NamedTuple):
+    """What a predictor may read: the observed part of a window (fields as in :class:`Windows`)."""
+
+    past_pos: jax.Array
+    past_vel: jax.Array
+    past_acc: jax.Array
+    origin: jax.Array
+    past_extra: jax.Array
+
+
 class Windows(NamedTuple):
     """A batch of windows. Positions are relative to the last observed point (``origin``), metres.
 
@@ -50,6 +60,10 @@ class Windows(NamedTuple):
     def n(self) -> int:
         return int(self.past_pos.shape[0])
 
+    def history(self) -> History:
+        """The observed part only: prediction code takes a History, so it cannot read the future."""
+        return History(self.past_pos, self.past_vel, self.past_acc, self.origin, self.past_extra)
+
 
 class Sequences(NamedTuple):
     """Padded sequences at the model's rate. pos: (S, L_max, 3); extra: (S, L_max, E); lengths: (S,)."""
@@ -60,18 +74,21 @@ class Sequences(NamedTuple):
 
 
 class FeatureStats(NamedTuple):
-    """Mean and std of the model input ``[p_rel, v, a, extra]`` (9 + E,) and of the future positions (3,)."""
+    """Mean and std of the model input ``[p_rel, v, a, extra]`` (9 + E,), the RMS of the future relative
+    positions (3,), and mean and std of the absolute positions (3,)."""
 
     in_mean: np.ndarray
     in_std: np.ndarray
     fut_std: np.ndarray
+    abs_mean: np.ndarray
+    abs_std: np.ndarray
 
 
 @dataclasses.dataclass(frozen=True)
 class WindowDataset:
     """Everything a training or evaluation run needs from one data file.
 
-    train: padded training sequences (every stride offset); test: the fixed test windows;
+    train: padded training sequences (every stride offset); val, test: fixed windows (see test_windows);
     dt: seconds per step at the model's rate; stats: standardisation statistics of the training windows.
     """
 
@@ -79,9 +96,11 @@ class WindowDataset:
     dt: float
     rate_hz: float
     train: Sequences
+    val: Windows
     test: Windows
     stats: FeatureStats
     train_traj: np.ndarray
+    val_traj: np.ndarray
     test_traj: np.ndarray
 
     @property
@@ -94,13 +113,19 @@ def min_length(cfg: C.WindowConfig) -> int:
     return cfg.stride * (cfg.t_obs + cfg.t_fut - 1) + 1
 
 
-def split_trajectories(n: int, cfg: C.WindowConfig) -> tuple[np.ndarray, np.ndarray]:
-    """Disjoint (train, test) trajectory indices, a fixed-seed permutation split ``1 - f : f``."""
-    if n < 2:
-        raise ValueError(f"need at least 2 trajectories to split into train and test, got {n}")
+def split_trajectories(n: int, cfg: C.WindowConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Disjoint (train, validation, test) trajectory indices from one fixed-seed permutation.
+
+    The test share comes first, so the test set depends only on ``n``, ``test_fraction`` and the seed;
+    validation is carved out of what remains.
+    """
+    if n < 3:
+        raise ValueError(f"need at least 3 trajectories to split into train, validation and test, got {n}")
     perm = np.random.default_rng(cfg.split_seed).permutation(n)
-    n_test = min(max(1, int(round(cfg.test_fraction * n))), n - 1)
-    return np.sort(perm[n_test:]), np.sort(perm[:n_test])
+    n_test = min(max(1, int(round(cfg.test_fraction * n))), n - 2)
+    n_val = min(max(1, int(round(cfg.val_fraction * (n - n_test)))), n - n_test - 1)
+    test, val, train = perm[:n_test], perm[n_test : n_test + n_val], perm[n_test + n_val :]
+    return np.sort(train), np.sort(val), np.sort(test)
 
 
 def subsample(
@@ -165,7 +190,7 @@ def cut_window(
     )
 
 
-def input_features(w: Windows) -> jax.Array:
+def input_features(w: Windows | History) -> jax.Array:
     """Unstandardised model input ``[p_rel, v, a, extra]``: (B, T_obs, 9 + E)."""
     return jnp.concatenate([w.past_pos, w.past_vel, w.past_acc, w.past_extra], axis=-1)
 
@@ -215,17 +240,20 @@ def test_windows(seq: Sequences, cfg: C.WindowConfig, dt: float) -> Windows:
 def feature_stats(seq: Sequences, cfg: C.WindowConfig, dt: float, n_epochs: int = 4) -> FeatureStats:
     """Standardisation statistics over ``n_epochs`` deterministic draws of training windows."""
     key = jax.random.key(cfg.split_seed)
-    feats, futs = [], []
+    feats, futs, absolute = [], [], []
     for e in range(n_epochs):
         w = _epoch_windows_jit(seq, key, e, cfg, dt)
         feats.append(np.asarray(input_features(w)).reshape(-1, 9 + seq.extra.shape[-1]))
         futs.append(np.asarray(w.fut_pos).reshape(-1, 3))
-    f = np.concatenate(feats)
-    y = np.concatenate(futs)
+        absolute.append(np.asarray(w.past_pos + w.origin[:, None, :]).reshape(-1, 3))
+    f, y, a = np.concatenate(feats), np.concatenate(futs), np.concatenate(absolute)
+    f32 = lambda x: x.astype(np.float32)  # noqa: E731
     return FeatureStats(
-        in_mean=f.mean(0).astype(np.float32),
-        in_std=np.maximum(f.std(0), 1e-6).astype(np.float32),
-        fut_std=np.maximum(np.sqrt((y**2).mean(0)), 1e-6).astype(np.float32),
+        in_mean=f32(f.mean(0)),
+        in_std=f32(np.maximum(f.std(0), 1e-6)),
+        fut_std=f32(np.maximum(np.sqrt((y**2).mean(0)), 1e-6)),
+        abs_mean=f32(a.mean(0)),
+        abs_std=f32(np.maximum(a.std(0), 1e-6)),
     )
 
 
@@ -252,7 +280,7 @@ def make_dataset(
             f"{len(short)} trajectories are shorter than the {need} samples one window needs "
             f"(first: index {short[0]}, {pos_list[short[0]].shape[0]} samples)"
         )
-    train_idx, test_idx = split_trajectories(len(pos_list), cfg)
+    train_idx, val_idx, test_idx = split_trajectories(len(pos_list), cfg)
     dt = cfg.stride / float(frequency)
     pick = lambda lst, idx: None if lst is None else [lst[i] for i in idx]  # noqa: E731
     train = subsample(
@@ -262,16 +290,21 @@ def make_dataset(
     T = cfg.t_obs + cfg.t_fut
     keep = train.lengths >= T
     train = Sequences(*(np.asarray(x)[keep] for x in train))
-    test_seq = subsample(pick(pos_list, test_idx), pick(extra_list, test_idx), cfg.stride, (0,))
     train_dev = Sequences(*(jnp.asarray(x) for x in train))
-    stats = feature_stats(train_dev, cfg, dt)
+
+    def fixed(idx):
+        seq = subsample(pick(pos_list, idx), pick(extra_list, idx), cfg.stride, (0,))
+        return test_windows(Sequences(*(jnp.asarray(x) for x in seq)), cfg, dt)
+
     return WindowDataset(
         cfg=cfg,
         dt=dt,
         rate_hz=float(frequency) / cfg.stride,
         train=train_dev,
-        test=test_windows(Sequences(*(jnp.asarray(x) for x in test_seq)), cfg, dt),
-        stats=stats,
+        val=fixed(val_idx),
+        test=fixed(test_idx),
+        stats=feature_stats(train_dev, cfg, dt),
         train_traj=train_idx,
+        val_traj=val_idx,
         test_traj=test_idx,
     )

@@ -97,6 +97,7 @@ def data_report(ts: traj100k.TrajectorySet, cfg: C.WindowConfig = C.WindowConfig
             "t_fut": cfg.t_fut,
             "stride": cfg.stride,
             "n_train_trajectories": int(len(ds.train_traj)),
+            "n_val_trajectories": int(len(ds.val_traj)),
             "n_test_trajectories": int(len(ds.test_traj)),
             "n_train_sequences": ds.n_train_sequences,
             "n_test_windows": ds.test.n,
@@ -136,3 +137,80 @@ def format_data_report(report: dict, title: str = ""):
     for name, r in report["reference_predictors"].items():
         ref.add_row(name, f"{r['ade_mm']:.2f}", f"{r['fde_mm']:.2f}")
     return Group(stats, ref)
+
+
+# --------------------------------------------------------------------------------------------------------
+# trained models
+# --------------------------------------------------------------------------------------------------------
+
+
+def make_prediction_eval(fns, n_samples: int = 20):
+    """A jit-compiled ``(params, windows, key) -> per-window errors (m)`` for a model's ModelFns.
+
+    Returns ml_ade, ml_fde (B,) from ``most_likely`` and, for probabilistic models, min_ade, min_fde (B,)
+    over ``n_samples`` draws, each minimised independently (Trajectron++ convention).
+    """
+
+    def errors(params, w, key):
+        h = w.history()
+        ml = fns.most_likely(params, h)
+        out = {"ml_ade": metrics.ade(ml, w.fut_pos), "ml_fde": metrics.fde(ml, w.fut_pos)}
+        if fns.sample is not None:
+            samples = fns.sample(params, h, key, n_samples)
+            out["min_ade"], out["min_fde"] = metrics.best_of_n(samples, w.fut_pos)
+        return out
+
+    f = jax.jit(errors)
+    f.n_samples = n_samples  # type: ignore[attr-defined]
+    return f
+
+
+def prediction_errors(eval_fn, params, w: windows.Windows, key: jax.Array, batch_size: int = 2048) -> dict:
+    """Mean errors in mm over all windows ``w``, evaluated in fixed-size batches (the last one padded, so
+    one compile serves every data set size)."""
+    n = w.n
+    if n == 0:
+        raise ValueError("no windows to evaluate")
+    bs = min(batch_size, n)
+    sums: dict[str, float] = {}
+    for i, start in enumerate(range(0, n, bs)):
+        idx = np.minimum(np.arange(start, start + bs), n - 1)
+        valid = np.arange(start, start + bs) < n
+        out = jax.device_get(
+            eval_fn(params, jax.tree.map(lambda x, idx=idx: x[idx], w), jax.random.fold_in(key, i))
+        )
+        for k, v in out.items():
+            sums[k] = sums.get(k, 0.0) + float(np.asarray(v, np.float64)[valid].sum())
+    names = {"ml_ade": "ml_ade_mm", "ml_fde": "ml_fde_mm", "min_ade": "min_ade_mm", "min_fde": "min_fde_mm"}
+    return {names[k]: v / n * 1e3 for k, v in sums.items()} | {"n_windows": n}
+
+
+def evaluate_checkpoint(
+    directory, ts: traj100k.TrajectorySet, n_samples: int = 20, split: str = "test"
+) -> dict:
+    """ML and best-of-N ADE/FDE (mm) of a checkpoint on a data file's test windows, under the checkpoint's
+    own windowing protocol. Refuses a data file whose rate does not match the model's."""
+    from dtrt_jax.training import predictor
+
+    fns, params, meta = predictor.load_params(directory)
+    wcfg = C.from_dict(C.WindowConfig, meta["window_config"])
+    rate = ts.frequency / wcfg.stride
+    if abs(rate - meta["rate_hz"]) > 1e-6:
+        raise ValueError(
+            f"{directory}: the model runs at {meta['rate_hz']:g} Hz but this {ts.frequency} Hz file at stride "
+            f"{wcfg.stride} gives {rate:g} Hz"
+        )
+    ds = dataset_from_file(ts, wcfg)
+    w = ds.test if split == "test" else ds.val
+    errs = prediction_errors(make_prediction_eval(fns, n_samples), params, w, jax.random.key(0))
+    out = {
+        "model": meta["model"],
+        "checkpoint": str(directory),
+        "split": split,
+        "protocol": {"rate_hz": ds.rate_hz, "t_obs": wcfg.t_obs, "t_fut": wcfg.t_fut, "stride": wcfg.stride},
+        "n_windows": errs["n_windows"],
+        "most_likely": {"ade_mm": errs["ml_ade_mm"], "fde_mm": errs["ml_fde_mm"]},
+    }
+    if "min_ade_mm" in errs:
+        out[f"best_of_{n_samples}"] = {"ade_mm": errs["min_ade_mm"], "fde_mm": errs["min_fde_mm"]}
+    return out

@@ -1,0 +1,152 @@
+"""`dtrt_jax.load_predictor`: a trained checkpoint as an object that takes raw positions.
+
+    pred = dtrt_jax.load_predictor("checkpoints/dtrt_traj100k")
+    future = pred.most_likely(positions)             # (T_obs.., 3) -> (T_fut, 3), metres, absolute
+    samples = pred.sample(positions, jax.random.key(0), 20)   # -> (20, T_fut, 3)
+
+Positions are absolute end-effector positions in metres sampled at the model's rate (``pred.rate_hz``),
+oldest first; a leading batch axis is optional. The predictor derives the features itself exactly as in
+training (causal backward differences, positions relative to the last observation). Pass at least
+``t_obs`` samples; with ``t_obs + 2`` or more the first velocities and accelerations are exact, with fewer
+the first sample is repeated before the history (the at-rest convention of sequence starts).
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from dtrt_jax import config as C
+from dtrt_jax.data import windows
+from dtrt_jax.models import registry
+from dtrt_jax.training import checkpoint
+from dtrt_jax.training.train import stats_from_json
+
+
+def build_from_meta(meta: dict):
+    """(ModelFns, model config, window config, stats) of a checkpoint's meta.json."""
+    name = meta["model"]
+    model_cfg = C.from_dict(registry.config_class(name), meta["model_config"])
+    wcfg = C.from_dict(C.WindowConfig, meta["window_config"])
+    stats = stats_from_json(meta["stats"])
+    fns = registry.build(name, model_cfg, stats, wcfg.t_obs, wcfg.t_fut, float(meta["dt"]))
+    return fns, model_cfg, wcfg, stats
+
+
+def dummy_history(t_obs: int, n_extra: int, batch: int = 2) -> windows.Windows:
+    """Zero windows of the right shapes, to build parameter structures (t_fut is unused by ``init``)."""
+    z = jnp.zeros((batch, t_obs, 3), jnp.float32)
+    return windows.Windows(
+        z, z, z, z[:, :1], z[:, :1], z[:, 0], jnp.zeros((batch, t_obs, n_extra), jnp.float32)
+    )
+
+
+def load_params(directory: str | os.PathLike):
+    """(ModelFns, params, meta) of a checkpoint's best parameters."""
+    meta = checkpoint.read_meta(directory)
+    try:
+        fns, _, wcfg, stats = build_from_meta(meta)
+    except (KeyError, TypeError, ValueError) as e:
+        raise checkpoint.CheckpointError(
+            f"{directory}: meta.json does not describe a buildable model ({e})"
+        ) from e
+    n_extra = int(np.asarray(stats.in_mean).shape[0]) - 9
+    target = fns.init(jax.random.key(0), dummy_history(wcfg.t_obs, n_extra))
+    params, meta = checkpoint.restore_params(directory, target)
+    return fns, params, meta
+
+
+class Predictor:
+    """A trained trajectory model with raw-position inputs; see the module docstring."""
+
+    def __init__(self, directory: str | os.PathLike, rate_hz: float | None = None):
+        self.directory = Path(directory)
+        self.fns, self.params, self.meta = load_params(directory)
+        wcfg = C.from_dict(C.WindowConfig, self.meta["window_config"])
+        self.t_obs, self.t_fut = wcfg.t_obs, wcfg.t_fut
+        self.dt = float(self.meta["dt"])
+        self.rate_hz = float(self.meta["rate_hz"])
+        self.n_extra = len(self.meta["stats"]["in_mean"]) - 9
+        self.probabilistic = self.fns.sample is not None
+        if rate_hz is not None and abs(float(rate_hz) - self.rate_hz) > 1e-6 * self.rate_hz:
+            raise ValueError(
+                f"{directory}: the model was trained on {self.rate_hz:g} Hz data, not {float(rate_hz):g} Hz; "
+                "resample the history or use a checkpoint trained at that rate"
+            )
+        fns, t_obs, dt = self.fns, self.t_obs, self.dt
+
+        def history(pos, extra):
+            p = pos[:, -(t_obs + windows.HISTORY_PAD) :]
+            v, a = windows.causal_derivatives(p, dt)
+            p = p[:, windows.HISTORY_PAD :]
+            origin = p[:, -1]
+            return windows.History(p - origin[:, None], v, a, origin, extra[:, -t_obs:])
+
+        def ml(params, pos, extra):
+            h = history(pos, extra)
+            return fns.most_likely(params, h) + h.origin[:, None]
+
+        def sample(params, pos, extra, key, n):
+            h = history(pos, extra)
+            return fns.sample(params, h, key, n) + h.origin[:, None, None]
+
+        self._ml = jax.jit(ml)
+        self._sample = jax.jit(sample, static_argnums=4)
+
+    def _inputs(self, positions, extra):
+        pos = np.asarray(positions, dtype=np.float32)
+        single = pos.ndim == 2
+        if single:
+            pos = pos[None]
+        if pos.ndim != 3 or pos.shape[-1] != 3:
+            raise ValueError(f"positions must have shape (T, 3) or (B, T, 3), got {np.shape(positions)}")
+        T = pos.shape[1]
+        if T < self.t_obs:
+            raise ValueError(f"history too short: {T} samples, the model needs at least t_obs = {self.t_obs}")
+        if not np.isfinite(pos).all():
+            b, t = np.argwhere(~np.isfinite(pos).all(axis=-1))[0]
+            raise ValueError(f"positions contain NaN/inf (batch {b}, sample {t})")
+        need = self.t_obs + windows.HISTORY_PAD
+        if T < need:
+            pos = np.concatenate([np.repeat(pos[:, :1], need - T, axis=1), pos], axis=1)
+        if extra is None:
+            if self.n_extra:
+                raise ValueError(
+                    f"this model reads {self.n_extra} extra channels per step (e.g. the force): pass extra"
+                )
+            ext = np.zeros((pos.shape[0], pos.shape[1], 0), np.float32)
+        else:
+            ext = np.asarray(extra, np.float32)
+            ext = ext[None] if ext.ndim == 2 else ext
+            if ext.shape[0] != pos.shape[0] or ext.shape[-1] != self.n_extra or ext.shape[1] < self.t_obs:
+                raise ValueError(
+                    f"extra must have shape (T >= {self.t_obs}, {self.n_extra}) per history, got {np.shape(extra)}"
+                )
+            if not np.isfinite(ext).all():
+                raise ValueError("extra channels contain NaN/inf")
+        return jnp.asarray(pos), jnp.asarray(ext), single
+
+    def most_likely(self, positions, extra=None) -> np.ndarray:
+        """(T, 3) or (B, T, 3) absolute positions -> (T_fut, 3) or (B, T_fut, 3) absolute positions."""
+        pos, ext, single = self._inputs(positions, extra)
+        out = np.asarray(self._ml(self.params, pos, ext))
+        return out[0] if single else out
+
+    def sample(self, positions, key: jax.Array, n: int = 20, extra=None) -> np.ndarray:
+        """n futures: (n, T_fut, 3), or (B, n, T_fut, 3) for a batch of histories."""
+        if not self.probabilistic:
+            raise ValueError(f"{self.meta['model']} is deterministic: it has no samples (use most_likely)")
+        if n < 1:
+            raise ValueError(f"n must be >= 1, got {n}")
+        pos, ext, single = self._inputs(positions, extra)
+        out = np.asarray(self._sample(self.params, pos, ext, key, int(n)))
+        return out[0] if single else out
+
+
+def load_predictor(directory: str | os.PathLike, rate_hz: float | None = None) -> Predictor:
+    """Load a checkpoint directory as a :class:`Predictor`; ``rate_hz`` refuses a model of another rate."""
+    return Predictor(directory, rate_hz=rate_hz)

@@ -1,0 +1,223 @@
+"""Training: one compiled call per outer step (``lax.scan`` over ``steps_per_call`` optimiser steps, state
+donated), periodic validation, orbax checkpoints of the last state and the best parameters, exact resume.
+
+Determinism: the batches of epoch e are a pure function of ``(data key, e)`` and the key of step s is
+``fold_in(key, s)``; call boundaries depend only on the global step. So a run resumed from its last
+checkpoint computes exactly what the uninterrupted run computes.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import shutil
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import jax
+import numpy as np
+import optax
+
+from dtrt_jax import config as C
+from dtrt_jax.data import windows
+from dtrt_jax.models import registry
+from dtrt_jax.training import checkpoint, evaluate
+from dtrt_jax.training.state import TrainState, init_state, make_optimizer
+
+
+class NonFiniteLossError(RuntimeError):
+    """Training produced a NaN/inf loss; nothing after the last good checkpoint was saved."""
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainResult:
+    out_dir: Path
+    steps: int
+    best: dict
+    seconds: float
+    steps_per_second: float
+
+
+def _stats_json(stats: windows.FeatureStats) -> dict:
+    return {k: np.asarray(v).tolist() for k, v in stats._asdict().items()}
+
+
+def stats_from_json(d: dict) -> windows.FeatureStats:
+    return windows.FeatureStats(**{k: np.asarray(d[k], np.float32) for k in windows.FeatureStats._fields})
+
+
+def make_meta(
+    name: str, model_cfg, train_cfg: C.TrainConfig, ds: windows.WindowDataset, data_info: dict
+) -> dict:
+    """What a checkpoint must record to rebuild its model and refuse mismatched use."""
+    return {
+        "model": name,
+        "model_config": dataclasses.asdict(model_cfg),
+        "window_config": dataclasses.asdict(ds.cfg),
+        "train_config": dataclasses.asdict(train_cfg),
+        "stats": _stats_json(ds.stats),
+        "rate_hz": ds.rate_hz,
+        "dt": ds.dt,
+        "data": data_info,
+    }
+
+
+def _check_resumable(old: dict, new: dict, directory: Path) -> None:
+    for field in ("model", "model_config", "window_config", "train_config", "rate_hz"):
+        if old.get(field) != new[field]:
+            diff = field
+            if isinstance(new[field], dict) and isinstance(old.get(field), dict):
+                keys = sorted(k for k in new[field] if old[field].get(k) != new[field][k])
+                diff = (
+                    f"{field}: {', '.join(f'{k} {old[field].get(k)!r} -> {new[field][k]!r}' for k in keys)}"
+                )
+            raise checkpoint.CheckpointError(
+                f"{directory} holds a run with a different configuration ({diff}); use another --out, or "
+                "--no-resume to start over there"
+            )
+
+
+def run_keys(seed: int) -> dict[str, jax.Array]:
+    """The named keys of a training run: parameter init, per-step noise, epoch batches, validation."""
+    k_init, k_step, k_data, k_eval = jax.random.split(jax.random.key(seed), 4)
+    return {"init": k_init, "step": k_step, "data": k_data, "eval": k_eval}
+
+
+def make_train_call(fns, tx: optax.GradientTransformation, step_key: jax.Array):
+    """``call(state, batches) -> (state, metrics)``: a ``lax.scan`` of optimiser steps over the leading
+    axis of ``batches`` (step s uses ``fold_in(step_key, s)``); jit-compiled with the state donated."""
+    base_key = step_key
+
+    def one(state: TrainState, batch):
+        key = jax.random.fold_in(base_key, state.step)
+        (_, metrics), grads = jax.value_and_grad(fns.loss, has_aux=True)(state.params, batch, key, state.step)
+        updates, opt_state = tx.update(grads, state.opt_state, state.params)
+        params = optax.apply_updates(state.params, updates)
+        metrics = {**metrics, "grad_norm": optax.tree.norm(grads)}
+        return state.replace(step=state.step + 1, params=params, opt_state=opt_state), metrics
+
+    def call(state, batches):
+        return jax.lax.scan(one, state, batches)
+
+    return jax.jit(call, donate_argnums=0)
+
+
+def train(
+    name: str,
+    model_cfg: Any,
+    train_cfg: C.TrainConfig,
+    ds: windows.WindowDataset,
+    out_dir: str | Path,
+    *,
+    data_info: dict | None = None,
+    resume: bool = True,
+    stop_after: int | None = None,
+    time_limit_s: float | None = None,
+    progress: Callable[[int, int, dict], None] | None = None,
+) -> TrainResult:
+    """Train model ``name`` on ``ds`` into ``out_dir`` (checkpoints, meta.json, log.jsonl).
+
+    resume: continue from ``out_dir``'s last state when its configuration matches (else an error).
+    stop_after: stop (with a checkpoint) once this many total steps are done — an interruption on purpose.
+    time_limit_s: likewise, stop (with a checkpoint) at the first call boundary after this many seconds;
+    a later call with the same arguments resumes (chunked runs on a time-limited machine).
+    progress(step, total, record): called after every compiled call.
+    """
+    out = Path(out_dir)
+    t_obs, t_fut = ds.cfg.t_obs, ds.cfg.t_fut
+    fns = registry.build(name, model_cfg, ds.stats, t_obs, t_fut, ds.dt)
+    B = train_cfg.batch_size
+    spe = ds.n_train_sequences // B
+    if spe < 1:
+        raise ValueError(f"batch size {B} exceeds the {ds.n_train_sequences} training sequences")
+    total = train_cfg.epochs * spe
+    tx = make_optimizer(train_cfg, total)
+    keys = run_keys(train_cfg.seed)
+    data_key = keys["data"]
+
+    example = jax.tree.map(lambda x: x[:2], windows.epoch_windows(ds.train, data_key, 0, ds.cfg, ds.dt))
+    state = init_state(fns.init(keys["init"], example), tx)
+    meta = make_meta(name, model_cfg, train_cfg, ds, data_info or {})
+    meta["n_params"] = int(sum(np.size(x) for x in jax.tree.leaves(state.params)))
+    meta["steps_per_epoch"] = spe
+    meta["total_steps"] = total
+
+    if (out / "meta.json").exists() and resume:
+        old = checkpoint.read_meta(out)
+        _check_resumable(old, meta, out)
+        if "last" in old:
+            state, old = checkpoint.restore_state(out, state)
+        meta = {**meta, **{k: old[k] for k in ("last", "best") if k in old}}
+    else:
+        out.mkdir(parents=True, exist_ok=True)
+        for stale in list(out.glob("state_*")) + list(out.glob("params_*")) + [out / "log.jsonl"]:
+            if stale.is_dir():
+                shutil.rmtree(stale)
+            elif stale.exists():
+                stale.unlink()
+        checkpoint.write_meta(out, meta)
+
+    train_call = make_train_call(fns, tx, keys["step"])
+    eval_fn = evaluate.make_prediction_eval(fns, train_cfg.eval_samples)
+    eval_key = keys["eval"]
+    epoch_batches = jax.jit(windows.epoch_batches, static_argnums=(3, 4, 5))
+    best_ade = meta.get("best", {}).get("metrics", {}).get("ml_ade_mm", np.inf)
+    step = int(state.step)
+    end = total if stop_after is None else min(total, stop_after)
+    next_eval = (step // train_cfg.eval_every + 1) * train_cfg.eval_every
+    cached_epoch, batches = -1, None
+    t0, steps_done = time.perf_counter(), 0
+
+    def evaluate_and_save(state, step):
+        nonlocal meta, best_ade
+        m = evaluate.prediction_errors(eval_fn, state.params, ds.val, eval_key)
+        record = {"kind": "eval", "step": step, "split": "val", **m}
+        checkpoint.append_log(out, record)
+        meta = checkpoint.save_last(out, meta, state)
+        if m["ml_ade_mm"] < best_ade:
+            best_ade = m["ml_ade_mm"]
+            meta = checkpoint.save_best(out, meta, state.params, step, m)
+        return record
+
+    while step < end:
+        epoch, j = divmod(step, spe)
+        if epoch != cached_epoch:
+            batches = epoch_batches(ds.train, data_key, epoch, ds.cfg, ds.dt, B)
+            cached_epoch = epoch
+        n = min(train_cfg.steps_per_call, spe - j)
+        chunk = jax.tree.map(lambda x, j=j, n=n: jax.lax.dynamic_slice_in_dim(x, j, n), batches)
+        state, metrics = train_call(state, chunk)
+        metrics = jax.device_get(metrics)
+        loss = np.asarray(metrics["loss"])
+        if not np.all(np.isfinite(loss)):
+            bad = step + int(np.argmax(~np.isfinite(loss)))
+            last = meta.get("last", {}).get("step")
+            saved = (
+                f"the last good checkpoint in {out} is from step {last}" if last is not None else "none saved"
+            )
+            raise NonFiniteLossError(
+                f"non-finite loss at training step {bad} (epoch {epoch}); stopped without saving ({saved})"
+            )
+        step += n
+        steps_done += n
+        record = {"kind": "train", "step": step, "epoch": epoch}
+        record.update({k: float(np.mean(v)) for k, v in metrics.items()})
+        checkpoint.append_log(out, record)
+        out_of_time = time_limit_s is not None and time.perf_counter() - t0 > time_limit_s
+        if out_of_time:
+            end = step
+        if step >= next_eval or step >= end:
+            record = {**record, **evaluate_and_save(state, step)}
+            next_eval = (step // train_cfg.eval_every + 1) * train_cfg.eval_every
+        if progress is not None:
+            progress(step, total, record)
+
+    seconds = time.perf_counter() - t0
+    return TrainResult(
+        out_dir=out,
+        steps=step,
+        best=meta.get("best", {}),
+        seconds=seconds,
+        steps_per_second=steps_done / seconds if seconds > 0 else float("nan"),
+    )

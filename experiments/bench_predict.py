@@ -1,0 +1,162 @@
+"""Prediction latency and training throughput of the trajectory models, on whatever backend JAX uses.
+
+    python experiments/bench_predict.py [--models dtrt] [--checkpoint-dir checkpoints]
+
+For each model: one most-likely prediction at batch 1 (jit-compiled, after warm-up; p50/p99 over many
+calls, the result fetched to the host each time, as a control loop would), the same through the
+``load_predictor`` API (numpy in, numpy out), best-of-20 sampling at batch 1, throughput at batch 4096, and
+training steps/s and samples/s at batch 256. Weights come from the shipped checkpoint when it exists
+(latency does not depend on them), else from a fresh initialisation. Prints a table and writes
+``results/bench_predict_<backend>.json``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import platform
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import tyro
+
+from dtrt_jax import config as C
+from dtrt_jax.data import windows
+from dtrt_jax.fileio import enable_compilation_cache, write_text
+from dtrt_jax.models import registry
+from dtrt_jax.training import predictor, train
+
+
+@dataclasses.dataclass(frozen=True)
+class Args:
+    models: tuple[str, ...] = ("dtrt",)
+    checkpoint_dir: Path = Path("checkpoints")
+    results: Path = Path("results")
+    calls: int = 2000
+    """timed calls per latency measurement"""
+    train_steps: int = 200
+
+
+def _latency(fn, calls: int) -> dict:
+    for _ in range(20):
+        jax.block_until_ready(fn())
+    t = np.empty(calls)
+    for i in range(calls):
+        t0 = time.perf_counter()
+        np.asarray(fn())
+        t[i] = time.perf_counter() - t0
+    return {
+        "p50_ms": float(np.percentile(t, 50) * 1e3),
+        "p99_ms": float(np.percentile(t, 99) * 1e3),
+        "mean_ms": float(t.mean() * 1e3),
+    }
+
+
+def _synthetic_stats(n_extra: int = 0) -> windows.FeatureStats:
+    one = np.ones(9 + n_extra, np.float32)
+    return windows.FeatureStats(
+        one * 0, one * 0.1, np.ones(3, np.float32) * 0.05, np.zeros(3, np.float32), np.ones(3, np.float32)
+    )
+
+
+def bench_model(name: str, a: Args) -> dict:
+    ck = a.checkpoint_dir / f"{name}_traj100k"
+    if (ck / "meta.json").exists():
+        fns, params, meta = predictor.load_params(ck)
+        source = str(ck)
+        stats = train.stats_from_json(meta["stats"])
+        cfg = C.from_dict(registry.config_class(name), meta["model_config"])
+        dt = float(meta["dt"])
+    else:
+        cfg = registry.config_class(name)()
+        stats, dt = _synthetic_stats(), 0.1
+        fns = registry.build(name, cfg, stats, 8, 12, dt)
+        params = fns.init(jax.random.key(0), predictor.dummy_history(8, 0))
+        source = "random init"
+    rng = np.random.default_rng(0)
+
+    def hist(b):
+        z = jnp.asarray(rng.normal(0, 0.01, (b, 8, 3)).astype(np.float32))
+        return windows.History(z, z * 10, z, jnp.zeros((b, 3)), jnp.zeros((b, 8, 0)))
+
+    ml = jax.jit(fns.most_likely)
+    h1, hb = hist(1), hist(4096)
+    out = {"weights": source, "n_params": int(sum(np.size(x) for x in jax.tree.leaves(params)))}
+    out["most_likely_b1"] = _latency(lambda: ml(params, h1), a.calls)
+    if (ck / "meta.json").exists():
+        pred = predictor.Predictor(ck)
+        pos = np.cumsum(rng.normal(0, 0.01, (10, 3)), 0).astype(np.float32)
+        out["predictor_api_b1"] = _latency(lambda: pred.most_likely(pos), a.calls)
+    if fns.sample is not None:
+        smp = jax.jit(fns.sample, static_argnums=3)
+        key = jax.random.key(0)
+        out["best_of_20_b1"] = _latency(lambda: smp(params, h1, key, 20), max(a.calls // 4, 50))
+    lat_b = _latency(lambda: ml(params, hb), 50)
+    out["most_likely_b4096"] = {**lat_b, "windows_per_s": 4096 / (lat_b["mean_ms"] / 1e3)}
+
+    # Training throughput at batch 256 on synthetic windows of the right shapes.
+    tc = C.TrainConfig(batch_size=256, steps_per_call=50)
+    tx = train.make_optimizer(tc, 10_000)
+    state = train.init_state(params, tx)
+    call = train.make_train_call(fns, tx, jax.random.key(1))
+    B, n = 256, tc.steps_per_call
+    z = lambda *s: jnp.asarray(rng.normal(0, 0.01, s).astype(np.float32))  # noqa: E731
+    batches = windows.Windows(
+        z(n, B, 8, 3),
+        z(n, B, 8, 3),
+        z(n, B, 8, 3),
+        z(n, B, 12, 3),
+        z(n, B, 12, 3),
+        z(n, B, 3),
+        jnp.zeros((n, B, 8, 0)),
+    )
+    state, m = call(state, batches)
+    jax.block_until_ready(m)
+    calls = max(a.train_steps // n, 1)
+    t0 = time.perf_counter()
+    for _ in range(calls):
+        state, m = call(state, batches)
+    jax.block_until_ready(m)
+    sps = calls * n / (time.perf_counter() - t0)
+    out["train_b256"] = {"steps_per_s": sps, "samples_per_s": sps * B}
+    return out
+
+
+def main(a: Args) -> None:
+    enable_compilation_cache()
+    backend = jax.default_backend()
+    report = {
+        "backend": backend,
+        "device": str(jax.devices()[0]),
+        "platform": platform.platform(),
+        "jax": jax.__version__,
+        "models": {},
+    }
+    for name in a.models:
+        report["models"][name] = bench_model(name, a)
+    a.results.mkdir(parents=True, exist_ok=True)
+    path = a.results / f"bench_predict_{backend}.json"
+    write_text(path, json.dumps(report, indent=2))
+    print(f"backend {backend}: {report['device']}")
+    print(
+        f"{'model':18s} {'ML b1 p50/p99 ms':>18s} {'API b1 p50/p99':>16s} {'bo20 b1 p50':>12s} "
+        f"{'ML b4096 win/s':>15s} {'train st/s':>11s} {'samples/s':>10s}"
+    )
+    for name, r in report["models"].items():
+        api = r.get("predictor_api_b1")
+        api_s = f"{api['p50_ms']:.3f}/{api['p99_ms']:.3f}" if api else "-"
+        print(
+            f"{name:18s} {r['most_likely_b1']['p50_ms']:8.3f}/{r['most_likely_b1']['p99_ms']:<8.3f} "
+            f"{api_s:>16s} "
+            f"{r.get('best_of_20_b1', {}).get('p50_ms', float('nan')):12.3f} "
+            f"{r['most_likely_b4096']['windows_per_s']:15.0f} {r['train_b256']['steps_per_s']:11.1f} "
+            f"{r['train_b256']['samples_per_s']:10.0f}"
+        )
+    print(f"wrote {path}")
+
+
+if __name__ == "__main__":
+    main(tyro.cli(Args))

@@ -1,0 +1,188 @@
+"""The Transformer-CVAE branch: causality, no future in prediction, latent use, shapes, training signal."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from jax.extend.core import Literal
+
+from dtrt_jax import config as C
+from dtrt_jax.data import traj100k, windows
+from dtrt_jax.models import dtrt, registry, transformer_cvae
+from dtrt_jax.training import evaluate
+
+TINY = C.DTRTConfig(
+    branch=C.TransformerCVAEConfig(
+        d_model=16,
+        d_pos=4,
+        n_heads=2,
+        d_ff=32,
+        n_past_layers=1,
+        n_future_layers=1,
+        n_decoder_layers=2,
+        latent_dim=4,
+        n_components=2,
+        kl_anneal_steps=10,
+        free_bits=0.0,
+    )
+)
+
+
+@pytest.fixture(scope="module")
+def ds():
+    ts = traj100k.generate(dataclasses.replace(C.Traj100kGeneratorConfig(), n=120, chunk=128))
+    return evaluate.dataset_from_file(ts, C.WindowConfig())
+
+
+@pytest.fixture(scope="module")
+def model(ds):
+    fns = registry.build("dtrt", TINY, ds.stats, 8, 12, ds.dt)
+    w = windows.epoch_windows(ds.train, jax.random.key(0), 0, ds.cfg, ds.dt)
+    w = jax.tree.map(lambda x: x[:32], w)
+    params = fns.init(jax.random.key(1), w)
+    return fns, params, w
+
+
+def test_shapes(model):
+    fns, params, w = model
+    ml = fns.most_likely(params, w.history())
+    s = fns.sample(params, w.history(), jax.random.key(2), 5)
+    assert ml.shape == (32, 12, 3) and s.shape == (32, 5, 12, 3)
+    loss, m = fns.loss(params, w, jax.random.key(3), 0)
+    assert np.isfinite(loss) and set(m) >= {"nll", "kl", "loss"}
+
+
+def test_decoder_is_causal(ds, model):
+    """Perturbing decoder query k changes no output at steps < k, and does change step k."""
+    fns, params, w = model
+    module = transformer_cvae.TransformerCVAE(TINY.branch, 8, 12)
+    from dtrt_jax.models import base
+
+    x = base.standardised_features(w.history(), ds.stats)[:4]
+    memory, (mu, _) = module.apply(params, x, method=module.encode_past)
+    q = module.apply(params, mu, x, method=module.decoder_queries)
+    out = module.apply(params, q, memory, method=module.decode_tokens)
+    for k in (0, 5, 11):
+        q2 = q.at[:, k].add(jax.random.normal(jax.random.key(k), q[:, k].shape))
+        out2 = module.apply(params, q2, memory, method=module.decode_tokens)
+        np.testing.assert_array_equal(out2[:, :k], out[:, :k])
+        assert np.abs(np.asarray(out2[:, k] - out[:, k])).max() > 1e-4
+
+
+def _future_encoder_leaves(params):
+    flat = jax.tree_util.tree_flatten_with_path(params)[0]
+    is_future = [
+        any(getattr(p, "key", "").startswith(("future_", "posterior_")) for p in path) for path, _ in flat
+    ]
+    return flat, is_future
+
+
+def test_prediction_never_evaluates_the_future_encoder(model):
+    """At the jaxpr level: the future encoder's parameters feed no equation of most_likely or sample."""
+    fns, params, w = model
+    flat, is_future = _future_encoder_leaves(params)
+    assert sum(is_future) >= 10
+    leaves = [leaf for _, leaf in flat]
+    treedef = jax.tree.structure(params)
+    h = w.history()
+    for fn in (lambda p: fns.most_likely(p, h), lambda p: fns.sample(p, h, jax.random.key(0), 3)):
+        jaxpr = jax.make_jaxpr(lambda *ls, fn=fn: fn(jax.tree.unflatten(treedef, ls)))(*leaves)
+        used = _used_vars(jaxpr.jaxpr)
+        for var, fut in zip(jaxpr.jaxpr.invars, is_future, strict=True):
+            if fut:
+                assert var not in used
+        assert any(var in used for var, fut in zip(jaxpr.jaxpr.invars, is_future, strict=True) if not fut)
+    # And numerically: NaN future-encoder parameters leave predictions unchanged.
+    nan_params = jax.tree.unflatten(
+        treedef, [jnp.full_like(x, jnp.nan) if f else x for x, f in zip(leaves, is_future, strict=True)]
+    )
+    np.testing.assert_array_equal(fns.most_likely(nan_params, h), fns.most_likely(params, h))
+    # ...whereas the training loss does read them.
+    assert not np.isfinite(fns.loss(nan_params, w, jax.random.key(0), 0)[0])
+
+
+def _used_vars(jaxpr):
+    used = set()
+    for eqn in jaxpr.eqns:
+        used.update(v for v in eqn.invars if not isinstance(v, Literal))
+    used.update(v for v in jaxpr.outvars if not isinstance(v, Literal))
+    return used
+
+
+def test_prediction_ignores_future_fields(model):
+    """most_likely takes a History: there are no future fields to read at all."""
+    fns, params, w = model
+    h = w.history()
+    assert not hasattr(h, "fut_pos")
+    w2 = w._replace(fut_pos=w.fut_pos + 1.0, fut_vel=w.fut_vel * 3)
+    np.testing.assert_array_equal(fns.most_likely(params, w2.history()), fns.most_likely(params, h))
+
+
+def test_samples_differ_with_z(ds, model):
+    fns, params, w = model
+    s = fns.sample(params, w.history(), jax.random.key(5), 8)
+    assert np.asarray(s.std(axis=1)).mean() > 0
+    # Different Z with the mixture mode (no GMM noise): the decoder really depends on Z.
+    from dtrt_jax.models import base, gmm
+
+    module = transformer_cvae.TransformerCVAE(TINY.branch, 8, 12)
+    x = base.standardised_features(w.history(), ds.stats)
+    memory, (mu, _) = module.apply(params, x, method=module.encode_past)
+    outs = [
+        gmm.heaviest_mean(
+            gmm.from_raw(module.apply(params, mu + d, x, memory, method=module.decode), 2, 3, "diag")
+        )
+        for d in (0.0, 2.0)
+    ]
+    assert np.abs(np.asarray(outs[0] - outs[1])).max() > 1e-3
+
+
+def test_loss_gradients_finite_and_kl_annealed(model):
+    fns, params, w = model
+    g = jax.grad(lambda p: fns.loss(p, w, jax.random.key(0), 5)[0])(params)
+    assert all(np.all(np.isfinite(x)) for x in jax.tree.leaves(g))
+    _, m0 = fns.loss(params, w, jax.random.key(0), 0)
+    _, m1 = fns.loss(params, w, jax.random.key(0), 1000)
+    assert float(m0["w_kl"]) == 0.0 and float(m1["w_kl"]) == TINY.branch.w_kl
+
+
+def test_free_bits_floor(ds, model):
+    """loss = w_nll·nll + w_kl·max(kl, floor): a floor above the KL replaces it by the constant floor."""
+    _, params, w = model
+    for floor in (0.0, 1e6):
+        cfg = dataclasses.replace(TINY, branch=dataclasses.replace(TINY.branch, free_bits=floor))
+        fns = registry.build("dtrt", cfg, ds.stats, 8, 12, ds.dt)
+        loss, m = fns.loss(params, w, jax.random.key(0), 10_000)
+        np.testing.assert_allclose(loss, m["nll"] + max(float(m["kl"]), floor), rtol=1e-6)
+    kl = transformer_cvae.kl_diag_gaussians
+    mu = jnp.ones((2, 4))
+    np.testing.assert_allclose(kl(mu, jnp.zeros((2, 4)), mu, jnp.zeros((2, 4))), 0.0, atol=1e-6)
+    # KL(N(0, 1) || N(1, 1)) = 1/2 per dimension; KL(N(0, e) || N(0, 1)) = (e - 1 - 1)/2.
+    np.testing.assert_allclose(kl(jnp.zeros(3), jnp.zeros(3), jnp.ones(3), jnp.zeros(3)), 1.5, rtol=1e-6)
+    np.testing.assert_allclose(
+        kl(jnp.zeros(1), jnp.ones(1), jnp.zeros(1), jnp.zeros(1)), (np.e - 2) / 2, rtol=1e-6
+    )
+
+
+def test_robot_branch_ignores_force_and_human_branch_needs_it(ds):
+    stats = ds.stats._replace(
+        in_mean=np.concatenate([ds.stats.in_mean, np.zeros(3, np.float32)]),
+        in_std=np.concatenate([ds.stats.in_std, np.ones(3, np.float32)]),
+    )
+    robot = dtrt.make_model(TINY, stats, 8, 12, ds.dt)
+    w = jax.tree.map(lambda x: x[:4], ds.test)
+    w = w._replace(past_extra=jnp.ones((4, 8, 3)))
+    p = robot.init(jax.random.key(0), w)
+    w2 = w._replace(past_extra=-5 * jnp.ones((4, 8, 3)))
+    np.testing.assert_array_equal(robot.most_likely(p, w.history()), robot.most_likely(p, w2.history()))
+    human = dtrt.make_model(dataclasses.replace(TINY, role="human"), stats, 8, 12, ds.dt)
+    ph = human.init(jax.random.key(0), w)
+    assert (
+        np.abs(np.asarray(human.most_likely(ph, w.history()) - human.most_likely(ph, w2.history()))).max() > 0
+    )
+    with pytest.raises(ValueError, match="needs force channels"):
+        dtrt.make_model(dataclasses.replace(TINY, role="human"), ds.stats, 8, 12, ds.dt)
+    with pytest.raises(ValueError, match="role"):
+        dtrt.make_model(dataclasses.replace(TINY, role="arm"), ds.stats, 8, 12, ds.dt)
