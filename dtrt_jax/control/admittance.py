@@ -1,0 +1,162 @@
+"""The admittance loop at 100 Hz: DCGT force and reference model, discretised exactly in closed loop.
+
+Reference model (DESIGN §6) in error coordinates Y = X − Y_ref, X = [x, ẋ]: (2dof,) the commanded
+end-effector point, Y_ref = [x_ref, ẋ_ref] the blended reference:
+
+    M ẍ + D ẋ + K (x − x_ref) = f_h + f_r,     f_r = −K_r Y + M ẍ_ref + D ẋ_ref
+    ⇔  Ẏ = A_cl Y + B_h f_h,    A_cl = A − B_r K_r   (A, B_h, B_r from ``dcgt.reference_model``).
+
+Over one control period Δt the measured f_h, the gains (κ from f_h at the tick) and the tick's reference are
+held; "the reference held" means its local motion x_ref + ẋ_ref τ + ½ẍ_ref τ² (the forecast evaluated at the
+tick, DESIGN §6), which the feed-forward follows exactly. The robot force acts continuously, so the update
+is exact:
+
+    Y⁺ = Φ Y + Γ f_h,    [[Φ, Γ], [0, I]] = exp([[A_cl, B_h], [0, 0]] Δt),
+    X⁺ = Y⁺ + [x_ref + ẋ_ref Δt + ½ẍ_ref Δt², ẋ_ref + ẍ_ref Δt].
+
+A reference moving with constant acceleration is therefore tracked without error.
+
+Why closed loop: the open-loop alternative, exp(AΔt) with f_r sampled at the tick and held, is unstable
+when K_r is stiff (at the paper's parameters with unbounded κ from ‖f_h‖ ≈ 48 N), and explicit Euler is
+unstable past 2/Δt; exp(A_cl Δt) has spectral radius exp(max Re λ(A_cl) Δt) < 1 for every κ because the
+LQR closed loop is Hurwitz.
+
+The step is written for one arm; batch it with ``jax.vmap``. ``jax.scipy.linalg.expm`` (Padé, scaling and
+squaring: products and LU solves, no host callbacks) runs on GPUs.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+from jax.scipy.linalg import expm
+
+from dtrt_jax.config import DCGTConfig
+from dtrt_jax.control import dcgt, riccati
+from dtrt_jax.control.dcgt import DCGTParams, RefPoint
+
+
+class AdmittanceState(NamedTuple):
+    """Commanded end-effector point of the reference model: x (dof,) m, xd (dof,) m/s."""
+
+    x: jax.Array
+    xd: jax.Array
+
+
+class Reference(NamedTuple):
+    """The two branches' predictions at this tick (DESIGN §6): human and robot ``RefPoint``s."""
+
+    human: RefPoint
+    robot: RefPoint
+
+    @staticmethod
+    def shared(point: RefPoint) -> Reference:
+        """Both players track the same reference (e.g. a fixed task path, no predictor)."""
+        return Reference(point, point)
+
+
+class AdmittanceInfo(NamedTuple):
+    """What the tick used, for logging and metrics (f_r itself is returned beside it)."""
+
+    kappa: jax.Array
+    """()"""
+    one_minus_kappa: jax.Array
+    """()"""
+    x_ref: jax.Array
+    """(dof,) blended reference position"""
+    xd_ref: jax.Array
+    """(dof,)"""
+    xdd_ref: jax.Array
+    """(dof,)"""
+    K_h: jax.Array
+    """(dof, 2dof)"""
+    K_r: jax.Array
+    """(dof, 2dof)"""
+
+
+StepFn = Callable[[AdmittanceState, jax.Array, Reference], tuple[AdmittanceState, jax.Array, AdmittanceInfo]]
+
+
+def closed_loop_transition(A_cl: jax.Array, B: jax.Array, dt) -> tuple[jax.Array, jax.Array]:
+    """(Φ, Γ) = (exp(A_cl Δt), ∫₀^Δt exp(A_cl s) ds B) for A_cl: (..., n, n), B: (..., n, m), from one matrix
+    exponential of the augmented (..., n+m, n+m) matrix [[A_cl, B], [0, 0]] Δt."""
+    A_cl = jnp.asarray(A_cl)
+    B = jnp.broadcast_to(jnp.asarray(B, A_cl.dtype), A_cl.shape[:-2] + jnp.shape(B)[-2:])
+    n, m = B.shape[-2:]
+    top = jnp.concatenate([A_cl, B], axis=-1)
+    aug = jnp.concatenate([top, jnp.zeros(top.shape[:-2] + (m, n + m), top.dtype)], axis=-2) * dt
+    fn = expm
+    for _ in range(A_cl.ndim - 2):
+        fn = jax.vmap(fn)
+    big = fn(aug)
+    return big[..., :n, :n], big[..., :n, n:]
+
+
+def admittance_step(
+    params: DCGTParams,
+    state: AdmittanceState,
+    f_h: jax.Array,
+    reference: Reference,
+    *,
+    dt: float,
+    solver: str = "diagonal",
+    opts: riccati.CareOptions = riccati.CareOptions(),
+) -> tuple[AdmittanceState, jax.Array, AdmittanceInfo]:
+    """Advance the reference model by one control period Δt (s) with DCGT role allocation.
+
+    state: one arm's ``AdmittanceState``; f_h: (dof,) measured human force, N; reference: the human and
+    robot predictions at this tick. Returns (next state, f_r: (dof,) the robot force at the tick, N, info).
+    """
+    dof = params.dof
+    out = dcgt.role_allocation(
+        params, f_h, state.x, state.xd, reference.human, reference.robot, solver=solver, opts=opts
+    )
+    A, b_h, b_r = dcgt.reference_model(params.mass, params.damping, params.stiffness)
+    K_r = out.gains.K_r
+    phi, gam = closed_loop_transition(A - b_r @ K_r, b_h, dt)
+    y = jnp.concatenate([state.x, state.xd]) - out.y_ref
+    y_next = phi @ y + gam @ f_h
+    x_ref, xd_ref, xdd_ref = out.y_ref[:dof], out.y_ref[dof:], out.xdd_ref
+    x_next = y_next[:dof] + x_ref + dt * xd_ref + (0.5 * dt * dt) * xdd_ref
+    xd_next = y_next[dof:] + xd_ref + dt * xdd_ref
+    info = AdmittanceInfo(
+        kappa=out.kappa,
+        one_minus_kappa=out.one_minus_kappa,
+        x_ref=x_ref,
+        xd_ref=xd_ref,
+        xdd_ref=xdd_ref,
+        K_h=out.gains.K_h,
+        K_r=K_r,
+    )
+    return AdmittanceState(x_next, xd_next), out.f_r, info
+
+
+def make_admittance_step(
+    cfg: DCGTConfig = DCGTConfig(), dtype=jnp.float32, opts: riccati.CareOptions = riccati.CareOptions()
+) -> StepFn:
+    """``step(state, f_h, reference) -> (state, f_r, info)`` with the config bound (Δt = 1/control_hz,
+    the solver, the parameters in ``dtype``). Pure, jit- and vmap-able: ``jax.jit(jax.vmap(step))``."""
+    params = DCGTParams.from_config(cfg, dtype)
+    dt = 1.0 / cfg.control_hz
+    solver = cfg.solver
+
+    def step(state: AdmittanceState, f_h: jax.Array, reference: Reference):
+        return admittance_step(params, state, f_h, reference, dt=dt, solver=solver, opts=opts)
+
+    return step
+
+
+def initial_state(x0: jax.Array, xd0: jax.Array | None = None) -> AdmittanceState:
+    """State at rest (or moving with xd0) at x0: (dof,)."""
+    x0 = jnp.asarray(x0)
+    return AdmittanceState(x0, jnp.zeros_like(x0) if xd0 is None else jnp.asarray(xd0, x0.dtype))
+
+
+def static_reference(x: jax.Array) -> Reference:
+    """A reference standing still at x: (dof,) for both players."""
+    x = jnp.asarray(x)
+    z = jnp.zeros_like(x)
+    return Reference.shared(RefPoint(x, z, z))

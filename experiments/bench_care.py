@@ -1,0 +1,357 @@
+"""Benchmark the batched CARE solver (``dtrt_jax.control.riccati.solve_care_s``) against a scipy loop.
+
+Systems are DCGT reference models (DESIGN §6) with randomised parameters and role weights: n = 6 is the
+paper's 3-DoF translational model, n = 12 a 6-DoF model (translation + rotation) whose mass, damping and
+stiffness matrices are rotated into a random frame, so they are full (coupled) and only the general solver
+applies. For each batch size, n, dtype and mode (forward; forward + gradient of a scalar of P with
+respect to A, S and Q) the script compiles once, then times repeated calls with ``block_until_ready``
+(median and minimum over the repetitions; compile time reported separately). Every configuration is also
+checked: the largest relative CARE residual over the batch, and the relative error against
+``scipy.linalg.solve_continuous_are`` on the first systems.
+
+Reference throughput: scipy's ``solve_continuous_are`` (float64, one system per call, Schur method) timed
+over a modest number of calls on the same machine; its throughput (systems/s) is extrapolated from those
+calls, not measured at 1e5 systems. Skipped (null) when scipy is not installed.
+
+Writes ``results/bench_care_<backend>.json`` atomically (rewritten after every configuration, so a run cut
+short keeps what it measured) and prints a table.
+
+    python experiments/bench_care.py --quick           # small sizes, a minute on a CPU
+    python experiments/bench_care.py                   # 1e3, 1e4, 1e5 systems (GPU)
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import jax
+
+jax.config.update("jax_enable_x64", True)  # the float64 rows; float32 arrays stay float32
+
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+from dtrt_jax.control import riccati  # noqa: E402
+from dtrt_jax.fileio import write_text  # noqa: E402
+
+try:
+    import scipy
+    import scipy.linalg
+except ImportError:  # the GPU image may lack it: the reference column is then skipped
+    scipy = None
+
+
+# --------------------------------------------------------------------------------------------------------
+# problems
+# --------------------------------------------------------------------------------------------------------
+
+
+def _random_rotations(rng: np.random.Generator, batch: int, k: int) -> np.ndarray:
+    """(batch, k, k) orthogonal matrices, Haar-distributed (QR of Gaussians with the sign fix)."""
+    q, r = np.linalg.qr(rng.standard_normal((batch, k, k)))
+    return q * np.sign(np.diagonal(r, axis1=-2, axis2=-1))[..., None, :]
+
+
+def dcgt_systems(batch: int, n: int, seed: int = 0) -> dict[str, np.ndarray]:
+    """A, S, Q: (batch, n, n) and B, R (for scipy): (batch, n, n), float64.
+
+    n = 6: M, D, K = 10, 100, 200 per axis (±20 %), n = 12: translation as n = 6 plus rotation with
+    inertia 0.5 kg m², D 5 N m s, K 10 N m (±20 %), rotated into a random frame. κ from random force
+    magnitudes 0-100 N through κ = ½ + (κ_max − ½) tanh(α‖f‖/2) (α = 0.3, κ_max = 0.999); the paper's
+    Q_hh = Q_rr = diag(1, 1e-4), R_h = 5e-4, R_r = 1e-4.
+    """
+    if n % 2:
+        raise ValueError(f"bench_care: n must be even (n = 2 dof), got {n}")
+    dof = n // 2
+    rng = np.random.default_rng(seed)
+    base_m = np.array([10.0] * min(dof, 3) + [0.5] * max(dof - 3, 0))
+    base_d = np.array([100.0] * min(dof, 3) + [5.0] * max(dof - 3, 0))
+    base_k = np.array([200.0] * min(dof, 3) + [10.0] * max(dof - 3, 0))
+    jitter = lambda base: base * rng.uniform(0.8, 1.2, (batch, dof))  # noqa: E731
+    m, d, k = jitter(base_m), jitter(base_d), jitter(base_k)
+    if dof > 3:
+        rot = _random_rotations(rng, batch, dof)
+    else:
+        rot = np.broadcast_to(np.eye(dof), (batch, dof, dof))
+
+    def full(v):
+        return rot @ (v[..., :, None] * np.eye(dof)) @ np.swapaxes(rot, -1, -2)
+
+    M, D, K = full(m), full(d), full(k)
+    minv = np.linalg.inv(M)
+    z = np.zeros((batch, dof, dof))
+    eye = np.broadcast_to(np.eye(dof), (batch, dof, dof))
+    A = np.concatenate([np.concatenate([z, eye], -1), np.concatenate([-minv @ K, -minv @ D], -1)], axis=-2)
+    b = np.concatenate([z, minv], axis=-2)  # B_h = B_r
+    f = rng.uniform(0.0, 100.0, batch)
+    x = 0.3 * f
+    kappa = 0.5 + 0.499 * np.tanh(x / 2)
+    omk = 0.001 + 0.998 / (1.0 + np.exp(x))
+    S = b @ np.swapaxes(b, -1, -2) * (1.0 / (kappa * 5e-4) + 1.0 / (omk * 1e-4))[:, None, None]
+    q = np.diag([1.0] * dof + [1e-4] * dof)
+    Q = np.broadcast_to(q, (batch, n, n)).copy()
+    B = np.concatenate([b, b], axis=-1)
+    R = np.zeros((batch, 2 * dof, 2 * dof))
+    R[:, :dof, :dof] = (kappa * 5e-4)[:, None, None] * np.eye(dof)
+    R[:, dof:, dof:] = (omk * 1e-4)[:, None, None] * np.eye(dof)
+    return {"A": A, "S": 0.5 * (S + np.swapaxes(S, -1, -2)), "Q": Q, "B": B, "R": R}
+
+
+# --------------------------------------------------------------------------------------------------------
+# timing
+# --------------------------------------------------------------------------------------------------------
+
+
+def _time(fn, args, reps: int) -> tuple[float, list[float], object]:
+    t0 = time.perf_counter()
+    compiled = jax.jit(fn).lower(*args).compile()
+    compile_s = time.perf_counter() - t0
+    out = jax.block_until_ready(compiled(*args))  # warm-up (allocations, autotuning)
+    times = []
+    for _ in range(reps):
+        t0 = time.perf_counter()
+        out = jax.block_until_ready(compiled(*args))
+        times.append(time.perf_counter() - t0)
+    return compile_s, times, out
+
+
+def bench_jax(sys_np, n, dtype, batch, mode, opts, reps, n_check):
+    A, S, Q = (jnp.asarray(sys_np[k], dtype) for k in ("A", "S", "Q"))
+    weights = jnp.asarray(np.random.default_rng(1).standard_normal((n, n)), dtype)
+
+    def forward(A, S, Q):
+        return riccati.solve_care_s(A, S, Q, opts=opts)
+
+    def loss(A, S, Q):
+        return jnp.sum(riccati.solve_care_s(A, S, Q, opts=opts) * weights)
+
+    fn = forward if mode == "fwd" else jax.value_and_grad(loss, argnums=(0, 1, 2))
+    compile_s, times, out = _time(fn, (A, S, Q), reps)
+    P = out if mode == "fwd" else jax.jit(forward)(A[:n_check], S[:n_check], Q[:n_check])
+    if mode == "fwd":
+        res = float(jnp.max(jax.jit(riccati.care_residual)(A, S, Q, P)))
+        finite = bool(jnp.all(jnp.isfinite(P)))
+    else:
+        res = float(jnp.max(riccati.care_residual(A[:n_check], S[:n_check], Q[:n_check], P)))
+        finite = bool(all(bool(jnp.all(jnp.isfinite(g))) for g in out[1])) and bool(jnp.isfinite(out[0]))
+    err = None
+    if scipy is not None and n_check:
+        Pc = np.asarray(P[:n_check], np.float64)
+        errs = []
+        for i in range(n_check):
+            X = scipy.linalg.solve_continuous_are(
+                sys_np["A"][i], sys_np["B"][i], sys_np["Q"][i], sys_np["R"][i]
+            )
+            errs.append(np.linalg.norm(Pc[i] - X) / np.linalg.norm(X))
+        err = float(max(errs))
+    med = statistics.median(times)
+    return {
+        "n": n,
+        "dtype": np.dtype(dtype).name,
+        "batch": batch,
+        "mode": mode,
+        "linsolve": opts.linsolve,
+        "unroll": opts.unroll,
+        "num_doubling": opts.num_doubling,
+        "num_smith": opts.num_smith,
+        "compile_s": compile_s,
+        "reps": reps,
+        "median_ms": 1e3 * med,
+        "min_ms": 1e3 * min(times),
+        "throughput_per_s": batch / med,
+        "max_rel_residual": res,
+        "max_rel_err_vs_scipy": err,
+        "n_checked_vs_scipy": n_check if err is not None else 0,
+        "all_finite": finite,
+    }
+
+
+def bench_scipy(n: int, calls: int) -> dict | None:
+    if scipy is None:
+        return None
+    s = dcgt_systems(calls, n, seed=2)
+    scipy.linalg.solve_continuous_are(s["A"][0], s["B"][0], s["Q"][0], s["R"][0])  # warm-up
+    t0 = time.perf_counter()
+    for i in range(calls):
+        scipy.linalg.solve_continuous_are(s["A"][i], s["B"][i], s["Q"][i], s["R"][i])
+    dt = time.perf_counter() - t0
+    return {"n": n, "calls": calls, "seconds": dt, "throughput_per_s": calls / dt, "extrapolated": True}
+
+
+# --------------------------------------------------------------------------------------------------------
+# main
+# --------------------------------------------------------------------------------------------------------
+
+
+def _variant(s: str) -> tuple[str, bool]:
+    name, _, unroll = s.partition(":")
+    if name not in riccati.LINSOLVES or unroll not in ("", "0", "1"):
+        raise argparse.ArgumentTypeError(
+            f"variant {s!r}: expected LINSOLVE[:0|1], LINSOLVE in {riccati.LINSOLVES}"
+        )
+    return name, unroll == "1"
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--quick", action="store_true", help="small sizes (CPU check): batches 100 1000, 3 reps")
+    ap.add_argument("--batches", type=int, nargs="+", default=None)
+    ap.add_argument("--n", type=int, nargs="+", default=[6, 12])
+    ap.add_argument("--dtypes", nargs="+", default=["float32", "float64"], choices=["float32", "float64"])
+    ap.add_argument("--modes", nargs="+", default=["fwd", "fwd+grad"], choices=["fwd", "fwd+grad"])
+    ap.add_argument(
+        "--grid-variants", type=_variant, nargs="+", default=[("lu", False), ("gauss", False)],
+        help="LINSOLVE[:UNROLL] run over the whole grid",
+    )  # fmt: skip
+    ap.add_argument(
+        "--headline-variants", type=_variant, nargs="*", default=[("lu", True), ("gauss", True)],
+        help="extra variants run only for float32 forward at the largest batch",
+    )  # fmt: skip
+    ap.add_argument("--reps", type=int, default=None)
+    ap.add_argument("--scipy-calls", type=int, default=None, help="scipy calls timed per n")
+    ap.add_argument("--check", type=int, default=8, help="systems per configuration checked against scipy")
+    ap.add_argument("--max-seconds", type=float, default=None, help="start no new configuration after this")
+    ap.add_argument("--out", type=Path, default=None, help="default results/bench_care_<backend>.json")
+    args = ap.parse_args(argv)
+
+    batches = args.batches or ([100, 1000] if args.quick else [1000, 10_000, 100_000])
+    reps = args.reps or (3 if args.quick else 20)
+    scipy_calls = args.scipy_calls or (20 if args.quick else 200)
+    backend = jax.default_backend()
+    out_path = args.out or Path("results") / f"bench_care_{backend}.json"
+    t_start = time.perf_counter()
+    dev = jax.devices()[0]
+    doc = {
+        "what": "batched CARE solve (dtrt_jax.control.riccati.solve_care_s) on DCGT reference models",
+        "backend": backend,
+        "device": getattr(dev, "device_kind", str(dev)),
+        "n_devices": jax.device_count(),
+        "host": {
+            "platform": platform.platform(),
+            "python": sys.version.split()[0],
+            "cpu_count": os.cpu_count(),
+        },
+        "versions": {
+            "jax": jax.__version__,
+            "numpy": np.__version__,
+            "scipy": getattr(scipy, "__version__", None),
+        },
+        "timing": "median (and min) wall time of one jitted call incl. block_until_ready, after compile "
+        "and one warm-up call; throughput = batch / median",
+        "scipy_reference": "scipy.linalg.solve_continuous_are (float64, one system per call) in a Python "
+        "loop; throughput extrapolated from 'calls' calls",
+        "args": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()},
+        "scipy": [],
+        "results": [],
+        "skipped": [],
+    }
+
+    def save():
+        write_text(out_path, json.dumps(doc, indent=2))
+
+    for n in args.n:
+        r = bench_scipy(n, scipy_calls)
+        if r is not None:
+            doc["scipy"].append(r)
+            print(f"scipy n={n}: {r['throughput_per_s']:.0f} systems/s ({r['calls']} calls)", flush=True)
+    save()
+
+    # Most informative first, so a run stopped by --max-seconds keeps the headline numbers: float32
+    # forward for every grid variant, then the headline-only variants, then the rest of the grid.
+    def grid(variant, first: bool):
+        for n in args.n:
+            for dtype in args.dtypes:
+                for mode in args.modes:
+                    if ((dtype, mode) == ("float32", "fwd")) == first:
+                        for batch in batches:
+                            yield (*variant, n, dtype, mode, batch)
+
+    plan = [c for v in args.grid_variants for c in grid(v, True)]
+    for linsolve, unroll in args.headline_variants:
+        if (linsolve, unroll) not in args.grid_variants and "float32" in args.dtypes and "fwd" in args.modes:
+            plan += [(linsolve, unroll, n, "float32", "fwd", max(batches)) for n in args.n]
+    plan += [c for v in args.grid_variants for c in grid(v, False)]
+
+    systems: dict = {}
+    for linsolve, unroll, n, dtype, mode, batch in plan:
+        label = f"{linsolve}{':unroll' if unroll else ''} n={n} {dtype} {mode} batch={batch}"
+        if args.max_seconds is not None and time.perf_counter() - t_start > args.max_seconds:
+            doc["skipped"].append(label)
+            continue
+        if (n, batch) not in systems:
+            systems[(n, batch)] = dcgt_systems(batch, n)  # < 1 GB in all at 1e5 systems
+        opts = riccati.CareOptions(linsolve=linsolve, unroll=unroll)
+        try:
+            r = bench_jax(
+                systems[(n, batch)], n, jnp.dtype(dtype), batch, mode, opts, reps, min(args.check, batch)
+            )
+        except Exception as e:  # noqa: BLE001 (record and go on: e.g. out of memory at the largest batch)
+            doc["skipped"].append(f"{label}: {type(e).__name__}: {str(e)[:300]}")
+            print(f"{label}: FAILED {type(e).__name__}: {str(e)[:300]}", flush=True)
+            save()
+            continue
+        doc["results"].append(r)
+        save()
+        err = r["max_rel_err_vs_scipy"]
+        print(
+            f"{label}: {r['median_ms']:.3f} ms (min {r['min_ms']:.3f}), {r['throughput_per_s']:.3g} "
+            f"systems/s, compile {r['compile_s']:.1f} s, residual {r['max_rel_residual']:.1e}, "
+            f"err vs scipy {err if err is not None else float('nan'):.1e}",
+            flush=True,
+        )
+    doc["wall_s"] = time.perf_counter() - t_start
+    save()
+    print_table(doc)
+    print(f"wrote {out_path}")
+    return 0
+
+
+def print_table(doc: dict) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    ref = {r["n"]: r["throughput_per_s"] for r in doc["scipy"]}
+    t = Table(title=f"CARE solve, {doc['backend']} ({doc['device']}), jax {doc['versions']['jax']}")
+    for c in (
+        "solver",
+        "n",
+        "dtype",
+        "mode",
+        "batch",
+        "median ms",
+        "systems/s",
+        "× scipy",
+        "residual",
+        "err",
+    ):
+        t.add_column(c, justify="right")
+    for r in doc["results"]:
+        sp = ref.get(r["n"])
+        t.add_row(
+            r["linsolve"] + (":unroll" if r["unroll"] else ""),
+            str(r["n"]),
+            r["dtype"],
+            r["mode"],
+            f"{r['batch']:,}",
+            f"{r['median_ms']:.3f}",
+            f"{r['throughput_per_s']:.3g}",
+            f"{r['throughput_per_s'] / sp:.0f}" if sp else "-",
+            f"{r['max_rel_residual']:.1e}",
+            f"{r['max_rel_err_vs_scipy']:.1e}" if r["max_rel_err_vs_scipy"] is not None else "-",
+        )
+    Console(width=140).print(t)
+    for r in doc["scipy"]:
+        print(f"scipy reference n={r['n']}: {r['throughput_per_s']:.0f} systems/s (from {r['calls']} calls)")
+    if doc["skipped"]:
+        print("skipped:", *doc["skipped"], sep="\n  ")
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,181 @@
+"""The 100 Hz admittance step: exact closed-loop discretisation against scipy and an ODE solver, stability
+up to κ_max where the open-loop hold of f_r diverges, tracking in error coordinates (DESIGN §6)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import scipy.integrate
+import scipy.linalg
+
+from dtrt_jax.config import DCGTConfig
+from dtrt_jax.control import admittance, dcgt
+from dtrt_jax.control.admittance import AdmittanceState, Reference
+from dtrt_jax.control.dcgt import DCGTParams, RefPoint
+
+
+@pytest.fixture
+def x64():
+    prev = jax.config.jax_enable_x64
+    jax.config.update("jax_enable_x64", True)
+    yield
+    jax.config.update("jax_enable_x64", prev)
+
+
+DT = 0.01
+step32 = jax.jit(admittance.make_admittance_step(DCGTConfig(), jnp.float32))
+
+
+def _step64(cfg=DCGTConfig()):
+    return jax.jit(admittance.make_admittance_step(cfg, jnp.float64))
+
+
+def test_closed_loop_transition_matches_scipy(x64):
+    rng = np.random.default_rng(0)
+    A_cl = rng.standard_normal((4, 4)) - 2 * np.eye(4)
+    B = rng.standard_normal((4, 2))
+    phi, gam = admittance.closed_loop_transition(A_cl, B, DT)
+    np.testing.assert_allclose(phi, scipy.linalg.expm(A_cl * DT), rtol=1e-12, atol=1e-14)
+    # Γ = ∫ exp(A s) ds B = A⁻¹(Φ − I)B for invertible A
+    np.testing.assert_allclose(
+        gam, np.linalg.solve(A_cl, (np.asarray(phi) - np.eye(4)) @ B), rtol=1e-9, atol=1e-14
+    )
+
+
+def test_step_matches_ode_integration_of_the_physical_model(x64):
+    """One tick against scipy's RK45 on M ẍ + D ẋ + K(x − x_ref(t)) = f_h + f_r(t), with f_r applied
+    continuously, f_h and the gains held, and the reference moving as x_ref + ẋ_ref t + ½ẍ_ref t²."""
+    cfg = DCGTConfig(stiffness=150.0)
+    params = DCGTParams.from_config(cfg, jnp.float64)
+    rng = np.random.default_rng(1)
+    x0, xd0, f_h = rng.standard_normal((3, 3)) * np.array([[0.1], [0.2], [15.0]])
+    ref = RefPoint(*rng.standard_normal((3, 3)) * 0.3)
+    state, f_r0, info = _step64(cfg)(AdmittanceState(x0, xd0), f_h, Reference.shared(ref))
+    K_r = np.asarray(info.K_r)
+    M, D, K = 10.0, 100.0, 150.0
+
+    def rhs(t, X):
+        x, xd = X[:3], X[3:]
+        xr = ref.x + ref.xd * t + 0.5 * ref.xdd * t * t
+        xdr = ref.xd + ref.xdd * t
+        f_r = -K_r @ np.concatenate([x - xr, xd - xdr]) + M * ref.xdd + D * xdr
+        return np.concatenate([xd, (f_h + f_r - D * xd - K * (x - xr)) / M])
+
+    sol = scipy.integrate.solve_ivp(rhs, (0, DT), np.concatenate([x0, xd0]), rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(np.concatenate([state.x, state.xd]), sol.y[:, -1], rtol=1e-9, atol=1e-12)
+    # the reported force is the force at the start of the tick, with the gains of this κ
+    np.testing.assert_allclose(
+        f_r0, rhs(0.0, np.concatenate([x0, xd0]))[3:] * M - f_h + D * xd0 + K * (x0 - ref.x)
+    )
+    kappa, _ = dcgt.params_role_weights(params, f_h)
+    np.testing.assert_allclose(info.kappa, kappa)
+
+
+def _rho(m):
+    return np.abs(np.linalg.eigvals(m)).max(axis=-1)
+
+
+def test_closed_loop_stable_up_to_kappa_max_where_open_loop_hold_diverges(x64):
+    forces = np.arange(0.0, 301.0, 1.0)
+    f = np.zeros((forces.size, 3))
+    f[:, 0] = forces
+    for kappa_max in (0.999, 1 - 1e-9):
+        cfg = DCGTConfig(kappa_max=kappa_max)
+        params = DCGTParams.from_config(cfg, jnp.float64)
+        kappa, omk = dcgt.params_role_weights(params, f)
+        K_r = np.asarray(dcgt.feedback_gains(params, kappa, omk).K_r)
+        A, b_h, b_r = (
+            np.asarray(x) for x in dcgt.reference_model(params.mass, params.damping, params.stiffness)
+        )
+        phi, _ = admittance.closed_loop_transition(A - b_r @ K_r, b_h, DT)
+        # open loop, f_r = −K_r Y sampled at the tick and held: Y⁺ = (e^{AΔt} − Γ_A B_r K_r) Y
+        big = scipy.linalg.expm(np.block([[A, b_r], [np.zeros((3, 9))]]) * DT)
+        rho_cl = _rho(np.asarray(phi))
+        rho_ol = _rho(big[:6, :6] - big[:6, 6:] @ K_r)
+        # the exact closed-loop discretisation: spectral radius exp(max Re λ(A_cl) Δt) < 1 at every force
+        np.testing.assert_allclose(rho_cl, _rho(scipy.linalg.expm(np.asarray(A - b_r @ K_r) * DT)), rtol=1e-9)
+        assert np.all(rho_cl < 1)
+        if kappa_max == 0.999:
+            assert np.all(rho_ol < 1)  # the bound keeps K_p,r ≈ 3e3 N/m, within the hold's reach
+        else:
+            # nearly unbounded κ: the hold diverges from ‖f_h‖ ≈ 48 N (DESIGN §6)
+            assert np.all(rho_ol[forces <= 47] < 1) and np.all(rho_ol[forces >= 48] > 1)
+    # and in time: 200 ticks at 60 N with κ_max = 1 − 1e-9 — ours settles, the hold blows up
+    cfg = DCGTConfig(kappa_max=1 - 1e-9)
+    step = _step64(cfg)
+    ref = admittance.static_reference(np.zeros(3))
+    s = AdmittanceState(np.array([0.01, 0.0, 0.0]), np.zeros(3))
+    y_ol = np.array([0.01, 0, 0, 0, 0, 0])
+    for _ in range(200):
+        s, _, info = step(s, np.array([60.0, 0, 0]), ref)
+        K_r = np.asarray(info.K_r)
+        y_ol = (big[:6, :6] - big[:6, 6:] @ K_r) @ y_ol + big[:6, 6:] @ np.array([60.0, 0, 0])  # f_h via B_h
+    kp_r = float(dcgt.axis_gains(dcgt.feedback_gains(DCGTParams.from_config(cfg, jnp.float64), info.kappa,
+                                                     info.one_minus_kappa)).kp_r[0])  # fmt: skip
+    np.testing.assert_allclose(
+        s.x[0], 60.0 / (200.0 + kp_r), rtol=1e-6
+    )  # spring + robot stiffness equilibrium
+    assert np.abs(y_ol).max() > 1e6
+
+
+def test_settles_at_reference_and_at_force_equilibrium_float32():
+    x_ref = jnp.array([0.3, -0.2, 0.1], jnp.float32)
+    ref = admittance.static_reference(x_ref)
+    s = admittance.initial_state(jnp.zeros(3, jnp.float32))
+    for _ in range(600):  # slowest closed-loop mode at κ = ½: 0.965 per tick
+        s, f_r, info = step32(s, jnp.zeros(3, jnp.float32), ref)
+    assert s.x.dtype == jnp.float32 and f_r.dtype == jnp.float32
+    # error coordinates: the spring is anchored at the reference (absolute ones would settle at 0.21 x_ref)
+    np.testing.assert_allclose(s.x, x_ref, rtol=0, atol=1e-5)
+    f_h = jnp.array([0.0, 20.0, 0.0], jnp.float32)
+    for _ in range(300):
+        s, f_r, info = step32(s, f_h, ref)
+    kp_r = float(info.K_r[1, 1])
+    np.testing.assert_allclose(s.x[1] - x_ref[1], 20.0 / (200.0 + kp_r), rtol=1e-4)
+    np.testing.assert_allclose(f_r[1], -kp_r * (s.x[1] - x_ref[1]), rtol=1e-3)  # the robot resists the push
+
+
+def test_tracks_a_constant_acceleration_reference_without_error_float32():
+    v0, a = np.array([0.1, 0.0, -0.05]), np.array([0.2, 0.1, 0.0])
+    s = admittance.initial_state(jnp.zeros(3, jnp.float32), jnp.asarray(v0, jnp.float32))
+    for i in range(100):
+        t = i * DT
+        ref = Reference.shared(
+            RefPoint(*(jnp.asarray(z, jnp.float32) for z in (v0 * t + 0.5 * a * t * t, v0 + a * t, a)))
+        )
+        s, f_r, _ = step32(s, jnp.zeros(3, jnp.float32), ref)
+    t = 100 * DT
+    np.testing.assert_allclose(s.x, v0 * t + 0.5 * a * t * t, atol=1e-5)
+    np.testing.assert_allclose(s.xd, v0 + a * t, atol=1e-5)
+    np.testing.assert_allclose(
+        f_r, 10.0 * a + 100.0 * (v0 + a * (t - DT)), rtol=1e-3, atol=1e-3
+    )  # feed-forward
+
+
+def test_step_vmap_equals_loop_jit_equals_no_jit_and_solvers_agree():
+    rng = np.random.default_rng(3)
+    B = 3
+    states = AdmittanceState(*(jnp.asarray(rng.standard_normal((B, 3)) * 0.1, jnp.float32) for _ in range(2)))
+    f_h = jnp.asarray(rng.standard_normal((B, 3)) * 30, jnp.float32)
+    pts = [
+        RefPoint(*(jnp.asarray(rng.standard_normal((B, 3)) * 0.1, jnp.float32) for _ in range(3)))
+        for _ in "hr"
+    ]
+    refs = Reference(*pts)
+    batched = jax.jit(jax.vmap(admittance.make_admittance_step()))(states, f_h, refs)
+    raw = admittance.make_admittance_step()  # no jit
+    general = jax.jit(
+        jax.vmap(admittance.make_admittance_step(dataclasses.replace(DCGTConfig(), solver="general")))
+    )
+    batched_general = general(states, f_h, refs)
+    for i in range(B):
+        pick = lambda z, i=i: z[i]  # noqa: E731
+        one = raw(jax.tree.map(pick, states), f_h[i], jax.tree.map(pick, refs))
+        for lb, lo in zip(jax.tree.leaves(batched), jax.tree.leaves(one), strict=True):
+            np.testing.assert_allclose(lb[i], lo, rtol=1e-5, atol=1e-6)
+    for lb, lg in zip(jax.tree.leaves(batched), jax.tree.leaves(batched_general), strict=True):
+        np.testing.assert_allclose(lb, lg, rtol=1e-4, atol=1e-5)
