@@ -12,7 +12,8 @@ import pytest
 import scipy.linalg
 from jax.test_util import check_grads
 
-from dtrt_jax.control import riccati
+from dtrt_jax.config import DCGTConfig
+from dtrt_jax.control import admittance, riccati
 from dtrt_jax.control.riccati import CareOptions
 
 
@@ -219,6 +220,9 @@ def test_jaxpr_has_no_eig_schur_hessenberg_or_callbacks():
         return jax.jvp(lambda z: riccati.solve_care_s(z, S[0], Q[0]), (a,), (t,))
 
     gauss = functools.partial(riccati.solve_care_s, opts=CareOptions(linsolve="gauss"))
+    step = admittance.make_admittance_step(DCGTConfig(solver="general"), jnp.float64)
+    state = admittance.initial_state(np.zeros(3))
+    ref = admittance.static_reference(np.ones(3))
     fns = {
         "solve_care": (riccati.solve_care, (A, B, Q, R)),
         "solve_care_s gauss": (gauss, (A, S, Q)),
@@ -227,6 +231,7 @@ def test_jaxpr_has_no_eig_schur_hessenberg_or_callbacks():
         "vmap(jvp)": (jax.vmap(jvp_s), (A, A)),
         "diagnostics": (riccati.care_diagnostics, (A, S, Q, X)),
         "lyapunov": (riccati.solve_lyapunov, (A, Q)),
+        "admittance step (general solver, expm)": (step, (state, np.full(3, 30.0), ref)),
     }
     for label, (fn, args) in fns.items():
         found = primitives(jax.make_jaxpr(jax.jit(fn))(*args).jaxpr)
