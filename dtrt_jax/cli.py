@@ -276,6 +276,130 @@ class Control:
 
 
 # --------------------------------------------------------------------------------------------------------
+# dtrt sim record | plot | render
+# --------------------------------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class SimRecord:
+    """Record simulated pHRC episodes (MJX UR5, impedance control, simulated human) as an NPZ recording."""
+
+    free: int = 40
+    """obstacle-free episodes (the human only holds the handle, the robot leads)"""
+    avoid: int = 60
+    """human-guided obstacle-avoidance episodes"""
+    seed: int = 0
+    out: Path = Path("data/phrc.npz")
+    batch: int = 16
+    """episodes per compiled call (CPU: 8-32; GPU: 1024 or more)"""
+    trim: float = 0.5
+    """cut each episode this many seconds after it first reaches the goal (negative: keep all of it)"""
+    csv: Path | None = None
+    """also write the required fields as CSV here"""
+    sim: C.SimConfig = C.SimConfig()
+    impedance: C.ImpedanceConfig = C.ImpedanceConfig()
+
+    def run(self) -> None:
+        from dtrt_jax.data import phrc
+        from dtrt_jax.fileio import enable_compilation_cache
+        from dtrt_jax.sim import record
+
+        enable_compilation_cache()
+        con = _console()
+        con.print(f"simulating {self.free} free + {self.avoid} avoid episodes of {self.sim.duration} s (compiling first)")
+        rec = record.record(
+            self.sim,
+            self.free,
+            self.avoid,
+            seed=self.seed,
+            batch=self.batch,
+            trim_s=self.trim,
+            imp=self.impedance,
+            progress=_progress_callback("episodes"),
+        )
+        phrc.save(self.out, rec)
+        if self.csv is not None:
+            phrc.save_csv(self.csv, rec)
+        ok = rec.episodes["goal_reached"] & ~rec.episodes["collided"]
+        avoid = rec.case == 1
+        con.print(
+            f"wrote {self.out}: {rec.n_episodes} episodes, {rec.t.shape[0]} samples at {rec.frequency} Hz; "
+            f"success (goal, no contact): free {ok[~avoid].mean() if (~avoid).any() else float('nan'):.1%}, "
+            f"avoid {ok[avoid].mean() if avoid.any() else float('nan'):.1%}"
+        )
+
+
+@dataclasses.dataclass(frozen=True)
+class SimPlot:
+    """Plot a pHRC recording: end-effector paths with obstacles (3-D, top, side) and force/kappa series."""
+
+    file: Positional[Path]
+    out: Path = Path("results/sim_plots")
+    per_case: int = 3
+    """episodes drawn per case (free, avoid, robot alone)"""
+
+    def run(self) -> None:
+        from dtrt_jax.data import phrc
+        from dtrt_jax.sim import plots
+
+        rec = phrc.load(self.file)
+        eps = plots.pick_episodes(rec, self.per_case)
+        written = [
+            plots.plot_paths(rec, self.out / "paths.png", eps),
+            plots.plot_forces(rec, self.out / "forces.png", eps[: 2 * self.per_case]),
+        ]
+        if "min_clearance" in rec.episodes and (rec.case == 1).any():
+            clr = rec.episodes["min_clearance"][rec.case == 1]
+            written.append(
+                plots.plot_histogram(
+                    100 * clr, self.out / "clearance.png", "minimum arm-obstacle clearance [cm]", "avoid episodes"
+                )
+            )
+        for p in written:
+            _console().print(f"wrote {p}")
+
+
+@dataclasses.dataclass(frozen=True)
+class SimRender:
+    """Render one recorded episode headless with MuJoCo (MUJOCO_GL=egl by default): PNG frames and a GIF."""
+
+    file: Positional[Path]
+    episode: int = 0
+    out: Path = Path("results/sim_render")
+    fps: int = 20
+    width: int = 640
+    height: int = 480
+
+    def run(self) -> None:
+        from dtrt_jax.data import phrc
+        from dtrt_jax.sim import render
+
+        rec = phrc.load(self.file)
+        try:
+            paths = render.render_episode(rec, self.episode, self.out, self.fps, self.width, self.height)
+        except render.RenderUnavailable as e:
+            _fail(str(e))
+        _console().print(f"wrote {len(paths) - 1} frames and {paths[-1]}")
+
+
+SimCommands = Union[  # noqa: UP007 (tyro needs a runtime Union of Annotated types)
+    Annotated[SimRecord, tyro.conf.subcommand("record")],
+    Annotated[SimPlot, tyro.conf.subcommand("plot")],
+    Annotated[SimRender, tyro.conf.subcommand("render")],
+]
+
+
+@dataclasses.dataclass(frozen=True)
+class Sim:
+    """The MJX UR5 pHRC simulator: record episodes, plot and render them."""
+
+    cmd: tyro.conf.OmitSubcommandPrefixes[SimCommands]
+
+    def run(self) -> None:
+        self.cmd.run()
+
+
+# --------------------------------------------------------------------------------------------------------
 # dtrt train | evaluate | predict
 # --------------------------------------------------------------------------------------------------------
 
@@ -456,6 +580,7 @@ Commands = Union[  # noqa: UP007 (tyro needs a runtime Union of Annotated types)
     Annotated[Train, tyro.conf.subcommand("train")],
     Annotated[Evaluate, tyro.conf.subcommand("evaluate")],
     Annotated[Predict, tyro.conf.subcommand("predict")],
+    Annotated[Sim, tyro.conf.subcommand("sim")],
 ]
 
 

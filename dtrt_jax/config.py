@@ -353,18 +353,19 @@ class SensorConfig:
 class SceneConfig:
     """The fixed task and the randomised obstacles (`sim/scene.py`)."""
 
-    start: tuple[float, float, float] = (0.45, -0.35, 0.25)
+    start: tuple[float, float, float] = (0.45, -0.40, 0.25)
     """end-effector start in the robot base frame, m"""
-    goal: tuple[float, float, float] = (0.45, 0.35, 0.25)
-    nominal_duration: float = 7.0
-    """duration of the minimum-jerk nominal path start -> goal, s (0.7 m: mean speed 0.1 m/s)"""
+    goal: tuple[float, float, float] = (0.45, 0.40, 0.25)
+    nominal_duration: float = 8.0
+    """duration of the minimum-jerk nominal path start -> goal, s (0.8 m: mean speed 0.1 m/s)"""
     n_active: int = 1
     """obstacles on the path in an avoid episode (at most UR5Config.n_obstacles // 2)"""
     p_high: float = 0.5
     """probability that an obstacle is of the high class (passed around) rather than low (passed over)"""
-    along: tuple[float, float] = (0.3, 0.6)
-    """obstacle position as a fraction of the path length (the UR5's wrist trails ~0.15 m behind the tool on
-    a sideways path, so obstacles near the goal would touch the arm at the goal itself)"""
+    along: tuple[float, float] = (0.3, 0.58)
+    """obstacle position as a fraction of the path length. On this sideways path the UR5's wrist leads the
+    tool by up to 0.12 m near the start and trails it by up to 0.19 m near the goal, so an obstacle closer
+    to either end could not be passed before the goal (or would touch the arm at the start)"""
     lateral_jitter: float = 0.01
     """horizontal offset of the obstacle axis from the path, U(-j, j), m"""
     low_top: tuple[float, float] = (0.16, 0.22)

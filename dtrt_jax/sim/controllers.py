@@ -1,0 +1,124 @@
+"""Controllers for the simulator in the `sim.interface.Controller` form.
+
+- `impedance_controller`: plain impedance about the task's minimum-jerk nominal reference
+  (`control.impedance`, M e'' + D e' + K e = f_h): the paper's "impedance control" baseline and the
+  controller the recordings are made with.
+- `reference_controller`: position control along the nominal reference, ignoring the human (inner-loop
+  tracking test; the "robot alone" reference).
+- `with_predictor`: adds a 50 Hz trajectory predictor to any controller — a ring buffer of the last
+  ``history`` samples of [x, xd, f_h] and a forecast refreshed by ``predict`` — for benchmarks and for
+  estimators that only forecast; the forecast is recorded per tick in ``Command.aux``.
+- `constant_velocity_predictor`: a real (small, jit-able) predictor for that hook.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+import jax.numpy as jnp
+
+from dtrt_jax.control import impedance
+from dtrt_jax.sim.interface import Command, Controller, Observation, Task
+
+
+class ImpedanceControllerState(NamedTuple):
+    task: Task
+    model: impedance.ImpedanceState
+    transition: tuple
+    """(Phi (3, 2, 2), Gamma (3, 2)) of the reference model, computed once per episode from the params"""
+
+
+def impedance_controller(dt: float) -> Controller:
+    """Plain impedance control; params = `control.impedance.ImpedanceParams` (traced leaves).
+
+    x_cmd(t + dt) = x_ref(t + dt) + e(t + dt), with e from the exact ZOH step of the reference model driven
+    by the measured f_h; f_r = -(K e + D e'); kappa = 0.
+    """
+
+    def init(params, task: Task, obs0: Observation):
+        x_ref0, _, _ = impedance.minimum_jerk(task.start, task.goal, task.duration, obs0.t)
+        transition = impedance.discretise(params, dt)
+        return ImpedanceControllerState(task, impedance.init_state(obs0.x - x_ref0), transition)
+
+    def step(params, state: ImpedanceControllerState, obs: Observation):
+        task = state.task
+        x_ref, _, _ = impedance.minimum_jerk(task.start, task.goal, task.duration, obs.t)
+        x_next, _, _ = impedance.minimum_jerk(task.start, task.goal, task.duration, obs.t + dt)
+        model, f_r = impedance.step(params, state.model, obs.f_h, dt, state.transition)
+        cmd = Command(x_cmd=x_next + model.e, f_r=f_r, kappa=jnp.zeros((), obs.x.dtype), x_ref=x_ref)
+        return state._replace(model=model), cmd
+
+    return Controller(init, step, None)
+
+
+def reference_controller(dt: float) -> Controller:
+    """Track the nominal minimum-jerk reference exactly (no admittance); params unused (pass ())."""
+
+    def init(params, task: Task, obs0: Observation):
+        return task
+
+    def step(params, task: Task, obs: Observation):
+        x_ref, _, _ = impedance.minimum_jerk(task.start, task.goal, task.duration, obs.t)
+        x_next, _, _ = impedance.minimum_jerk(task.start, task.goal, task.duration, obs.t + dt)
+        zero3 = jnp.zeros_like(obs.x)
+        return task, Command(x_cmd=x_next, f_r=zero3, kappa=jnp.zeros((), obs.x.dtype), x_ref=x_ref)
+
+    return Controller(init, step, None)
+
+
+class PredictorState(NamedTuple):
+    inner: Any
+    history: jnp.ndarray
+    """(H, 9) last H samples of [x, xd, f_h], oldest first"""
+    forecast: jnp.ndarray
+    """(F, 3) positions for the F ticks after the newest sample at the last predict call"""
+
+
+def with_predictor(
+    controller: Controller,
+    predictor: Callable[[Any, jnp.ndarray], jnp.ndarray],
+    history: int = 8,
+    horizon: int = 12,
+) -> Controller:
+    """Wrap ``controller`` with a 50 Hz predictor hook.
+
+    ``predictor(pred_params, history (H, 9)) -> forecast (F, 3)``; the wrapped controller's params are the
+    pair ``(inner_params, pred_params)``. ``step`` pushes the sample into the ring buffer, then runs the
+    inner step; the command's ``aux`` is the current forecast (F, 3), so the predictor's work is part of the
+    recorded result (and cannot be optimised away).
+    """
+
+    def init(params, task, obs0):
+        inner_params, _ = params
+        sample = jnp.concatenate([obs0.x, obs0.xd, obs0.f_h])
+        hist = jnp.broadcast_to(sample, (history, sample.shape[0]))
+        return PredictorState(
+            controller.init(inner_params, task, obs0), hist, jnp.broadcast_to(obs0.x, (horizon, 3))
+        )
+
+    def predict(params, state: PredictorState, obs):
+        _, pred_params = params
+        return state._replace(forecast=predictor(pred_params, state.history).astype(state.forecast.dtype))
+
+    def step(params, state: PredictorState, obs):
+        inner_params, _ = params
+        sample = jnp.concatenate([obs.x, obs.xd, obs.f_h])
+        hist = jnp.concatenate([state.history[1:], sample[None]], 0)
+        inner, cmd = controller.step(inner_params, state.inner, obs)
+        return PredictorState(inner, hist, state.forecast), cmd._replace(aux=state.forecast)
+
+    return Controller(init, step, predict)
+
+
+def constant_velocity_predictor(dt: float, horizon: int = 12):
+    """``predictor(_, history (H, 9)) -> (F, 3)``: the last position carried forward with the last backward-
+    difference velocity (DESIGN §4.1's constant-velocity reference), at the control rate ``dt``."""
+
+    def predictor(_, hist):
+        x_last, x_prev = hist[-1, :3], hist[-2, :3]
+        v = (x_last - x_prev) / dt
+        steps = jnp.arange(1, horizon + 1, dtype=hist.dtype)[:, None]
+        return x_last[None, :] + steps * dt * v[None, :]
+
+    return predictor

@@ -1,0 +1,248 @@
+"""The simulated human guiding the handle around obstacles (DESIGN §7).
+
+Intent: the task's minimum-jerk path p(t) from start to goal (the same timing as the robot's nominal
+reference). For each obstacle on the way the human plans a detour along a direction n_i (up, over a low
+obstacle; horizontally towards the robot base, around a high one, where the arm does not sweep) with an
+amplitude A_i = the offset at which the tool just touches + the human's clearance c. The detour weight
+
+    w_i(t) = s((t - t_on,i) / T_in) * (1 - s((t - t_pass,i) / T_out)),   s = quintic min-jerk step,
+
+rises once the obstacle is noticed (the leading part of the robot's wrist/tool comes within the reaction
+distance of its surface; t_on = notice time + reaction delay) and falls once the trailing part of the
+wrist/tool is ``pass_margin`` past the obstacle's far side along the path (the human watches the robot, not
+only the handle: on a UR5 the wrist links stick out ~0.15 m along a sideways path). Only the parts that
+would be below the obstacle's top at path height count (for a low obstacle: the tool). This is a smooth via-point detour. The human's hand target is
+
+    x_h(t) = p(t) + sum_i w_i(t) (A_i + b_i(t)) n_i,
+
+where b_i is the human's visual correction of the detour: while detouring, the human sees how far the
+handle actually is off the path along n_i and leans further, b_i' = k_v (w_i A_i - n_i.(x - p)), clipped to
+[0, A_i] (without it a human of low arm stiffness could never clear an obstacle against a stiff robot).
+
+Force (paper eq. 13), applied at the handle while the human is guiding (any w_i > 0), saturated in norm:
+
+    f_h = sat(D_h (xd_h - xd) + K_h (x_h - x)).
+
+Outside a detour the human only holds the handle (f_h = 0: the robot leads); ``guiding`` labels the steps
+with a detour in progress. The measured force (sensor + bias + noise) is the rollout's business.
+
+Pure functions, per episode (vmap for batches); N obstacles per scene, inactive ones masked.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from dtrt_jax.config import HumanConfig
+from dtrt_jax.control.impedance import minimum_jerk, smoothstep5
+from dtrt_jax.sim.interface import Task
+
+_BIG_T = 1e6  # "never" for event times (finite: keeps arithmetic and gradients NaN-free)
+
+
+class HumanParams(NamedTuple):
+    """Per-episode human parameters, each () float32 (units in HumanConfig)."""
+
+    stiffness: jnp.ndarray
+    damping: jnp.ndarray
+    reaction_time: jnp.ndarray
+    reaction_distance: jnp.ndarray
+    clearance: jnp.ndarray
+    ramp_in: jnp.ndarray
+    ramp_out: jnp.ndarray
+    pass_margin: jnp.ndarray
+    visual_gain: jnp.ndarray
+    force_limit: jnp.ndarray
+
+
+class DetourPlan(NamedTuple):
+    """The human's plan per obstacle (N,): direction (N, 3) unit, amplitude (N,) m, along (N,) m (axis
+    position along the path), radius (N,) m, axis (N, 2) m (x, y of the vertical axis), active (N,) bool."""
+
+    direction: jnp.ndarray
+    amplitude: jnp.ndarray
+    along: jnp.ndarray
+    radius: jnp.ndarray
+    axis: jnp.ndarray
+    active: jnp.ndarray
+    top: jnp.ndarray
+    """(N,) m, height of the obstacle's top"""
+    path_z: jnp.ndarray
+    """(N,) m, height of the nominal path at the obstacle"""
+
+
+class RobotParts(NamedTuple):
+    """What the human sees of the robot's wrist and tool: capsule axis ends (J, 2, 3) m and radii (J,) m."""
+
+    ends: jnp.ndarray
+    radius: jnp.ndarray
+
+
+class HumanState(NamedTuple):
+    """Event times t_notice, t_pass (N,) s (_BIG_T until they happen) and the visual correction b (N,) m."""
+
+    t_notice: jnp.ndarray
+    t_pass: jnp.ndarray
+    lean: jnp.ndarray
+
+
+_RANGES = (
+    "stiffness",
+    "damping",
+    "reaction_time",
+    "reaction_distance",
+    "clearance",
+    "ramp_in",
+    "ramp_out",
+    "pass_margin",
+    "visual_gain",
+)
+
+
+def sample_params(key: jax.Array, cfg: HumanConfig = HumanConfig()) -> HumanParams:
+    """Draw one human from the config's uniform ranges (one named subkey per parameter)."""
+    ranges = [getattr(cfg, n) for n in _RANGES]
+    for n, (lo, hi) in zip(_RANGES, ranges, strict=True):
+        if not lo <= hi:
+            raise ValueError(f"HumanConfig.{n}: range {(lo, hi)} has lo > hi")
+    keys = jax.random.split(key, len(ranges))
+    vals = [jax.random.uniform(k, (), jnp.float32, lo, hi) for k, (lo, hi) in zip(keys, ranges, strict=True)]
+    return HumanParams(*vals, force_limit=jnp.asarray(cfg.force_limit, jnp.float32))
+
+
+def plan_detours(
+    task: Task,
+    obstacle_axis: jnp.ndarray,
+    obstacle_top: jnp.ndarray,
+    obstacle_radius: jnp.ndarray,
+    active: jnp.ndarray,
+    params: HumanParams,
+    tool_below: float,
+    tool_radius: float,
+    over_max_top: float,
+) -> DetourPlan:
+    """Plan a detour per obstacle (axis (N, 2), top (N,), radius (N,), active (N,)).
+
+    Over (top < over_max_top): n = +z, A = top - (path height - tool_below) + c.
+    Around: n = horizontal normal of the path pointing to the robot base, A = radius + tool_radius + c +
+    the obstacle's lateral offset towards n (the arm lies between the base and the tool, so that side is
+    free).
+    """
+    u = task.goal - task.start
+    length = jnp.sqrt(jnp.sum(u * u) + 1e-12)
+    u = u / length
+    rel = jnp.concatenate([obstacle_axis, jnp.zeros_like(obstacle_axis[:, :1])], -1) - task.start  # (N, 3)
+    along = rel @ u
+    on_path = task.start + along[:, None] * u[None, :]
+    # horizontal normal of the path; sign chosen towards the base (origin)
+    n_h = jnp.stack([-u[1], u[0], jnp.zeros_like(u[0])])
+    n_h = n_h / jnp.sqrt(jnp.sum(n_h * n_h) + 1e-12)
+    towards_base = jnp.where(jnp.sum(n_h[:2] * on_path[:, :2], -1) > 0.0, -1.0, 1.0)  # (N,)
+    n_around = towards_base[:, None] * n_h[None, :]
+    lateral = jnp.sum((rel - along[:, None] * u[None, :]) * n_around, -1)  # obstacle offset towards n
+    a_around = obstacle_radius + tool_radius + params.clearance + lateral
+    a_over = obstacle_top - (on_path[:, 2] - tool_below) + params.clearance
+    over = obstacle_top < over_max_top
+    up = jnp.broadcast_to(jnp.array([0.0, 0.0, 1.0], jnp.float32), n_around.shape)
+    direction = jnp.where(over[:, None], up, n_around)
+    amplitude = jnp.where(over, a_over, a_around)
+    return DetourPlan(
+        direction, amplitude, along, obstacle_radius, obstacle_axis, active, obstacle_top, on_path[:, 2]
+    )
+
+
+def robot_extent(
+    task: Task, plan: DetourPlan, parts: RobotParts, x: jnp.ndarray
+) -> tuple[jnp.ndarray, jnp.ndarray]:
+    """Per obstacle (N,): the leading and trailing along-path coordinate (m) of the robot parts that could
+    hit it (those whose lowest point, moved to path height, is below the obstacle's top)."""
+    u = task.goal - task.start
+    u = u / jnp.sqrt(jnp.sum(u * u) + 1e-12)
+    s = (parts.ends - task.start) @ u  # (J, 2)
+    lead = jnp.max(s, -1) + parts.radius
+    trail = jnp.min(s, -1) - parts.radius
+    z_low = jnp.min(parts.ends[..., 2], -1) - parts.radius - x[2]  # (J,) relative to the end-effector
+    relevant = plan.path_z[:, None] + z_low[None, :] < plan.top[:, None]  # (N, J)
+    lead_i = jnp.max(jnp.where(relevant, lead[None], -_BIG_T), -1)
+    trail_i = jnp.min(jnp.where(relevant, trail[None], _BIG_T), -1)
+    return lead_i, trail_i
+
+
+def init_state(n_obstacles: int) -> HumanState:
+    big = jnp.full((n_obstacles,), _BIG_T, jnp.float32)
+    return HumanState(big, big, jnp.zeros((n_obstacles,), jnp.float32))
+
+
+def detour_weight(params: HumanParams, state: HumanState, t: jnp.ndarray) -> tuple[jnp.ndarray, jnp.ndarray]:
+    """w_i(t) and dw_i/dt (N,) from the event times (module docstring)."""
+    t_on = state.t_notice + params.reaction_time
+    s_in, ds_in, _ = smoothstep5((t - t_on) / params.ramp_in)
+    s_out, ds_out, _ = smoothstep5((t - state.t_pass) / params.ramp_out)
+    w = s_in * (1.0 - s_out)
+    dw = ds_in / params.ramp_in * (1.0 - s_out) - s_in * ds_out / params.ramp_out
+    return w, dw
+
+
+def intended(
+    params: HumanParams, plan: DetourPlan, state: HumanState, task: Task, t: jnp.ndarray, lean_rate=None
+) -> tuple[jnp.ndarray, jnp.ndarray, jnp.ndarray]:
+    """The hand target x_h (3,), its velocity xd_h (3,), and the detour weights w (N,) at time t."""
+    p, v, _ = minimum_jerk(task.start, task.goal, task.duration, t)
+    w, dw = detour_weight(params, state, t)
+    w = jnp.where(plan.active, w, 0.0)
+    dw = jnp.where(plan.active, dw, 0.0)
+    lean_rate = jnp.zeros_like(state.lean) if lean_rate is None else lean_rate
+    offset = w * (plan.amplitude + state.lean)
+    doffset = dw * (plan.amplitude + state.lean) + w * lean_rate
+    return p + offset @ plan.direction, v + doffset @ plan.direction, w
+
+
+def step(
+    params: HumanParams,
+    plan: DetourPlan,
+    state: HumanState,
+    task: Task,
+    t: jnp.ndarray,
+    x: jnp.ndarray,
+    xd: jnp.ndarray,
+    dt: float,
+    parts: RobotParts | None = None,
+) -> tuple[HumanState, jnp.ndarray, jnp.ndarray, jnp.ndarray]:
+    """One 100 Hz human update from the handle state (x, xd (3,)) at time t and what the human sees of the
+    robot (``parts``; None: the end-effector point alone, relevant to every obstacle).
+
+    Returns (state, f_h (3,) N applied over the next dt, guiding () bool, x_h (3,) m).
+    """
+    if parts is None:
+        u = task.goal - task.start
+        s_x = (x - task.start) @ (u / jnp.sqrt(jnp.sum(u * u) + 1e-12))
+        lead = trail = jnp.broadcast_to(s_x, plan.along.shape)
+    else:
+        lead, trail = robot_extent(task, plan, parts, x)
+    ahead = plan.along + plan.radius > trail
+    near = plan.along - plan.radius - lead < params.reaction_distance
+    notice = plan.active & ahead & near & (state.t_notice >= _BIG_T)
+    t_notice = jnp.where(notice, t, state.t_notice)
+    noticed = t_notice < _BIG_T
+    passed = noticed & (trail > plan.along + plan.radius + params.pass_margin) & (state.t_pass >= _BIG_T)
+    t_pass = jnp.where(passed, t, state.t_pass)
+    state = HumanState(t_notice, t_pass, state.lean)
+
+    p, _, _ = minimum_jerk(task.start, task.goal, task.duration, t)
+    w, _ = detour_weight(params, state, t)
+    w = jnp.where(plan.active, w, 0.0)
+    achieved = (x - p) @ plan.direction.T  # (N,) offset actually reached along each detour direction
+    lean_rate = jnp.where(w > 0.0, params.visual_gain * (w * plan.amplitude - achieved), 0.0)
+    x_h, xd_h, w = intended(params, plan, state, task, t, lean_rate)
+
+    f = params.stiffness * (x_h - x) + params.damping * (xd_h - xd)
+    norm = jnp.sqrt(jnp.sum(f * f) + 1e-12)
+    f = f * jnp.minimum(1.0, params.force_limit / norm)
+    guiding = jnp.any(w > 1e-4)
+    f = jnp.where(guiding, f, 0.0)
+
+    lean = jnp.clip(state.lean + dt * lean_rate, 0.0, jnp.maximum(plan.amplitude, 0.0))
+    return state._replace(lean=lean), f, guiding, x_h

@@ -1,0 +1,75 @@
+"""What the simulator and a controller exchange: the task, a 100 Hz observation, a command.
+
+A controller is a pair (three with the predictor hook) of pure functions with its own pytree state, so
+plain impedance, DTRT under DCGT and the baselines plug into `rollout` the same way:
+
+    state = controller.init(params, task, obs0)
+    state = controller.predict(params, state, obs)      # 50 Hz: first tick of each predictor period
+    state, cmd = controller.step(params, state, obs)    # 100 Hz, every tick
+
+``params`` is any pytree the controller chooses (gains, alpha, kappa_max, network weights); the rollout
+passes it through untouched, so a sweep can vmap over it and `jax.grad`/`jax.jvp` can flow into it. The
+controller is called per episode (unbatched shapes below); the rollout vmaps.
+
+Timing of one tick at t_k: the robot reads ``obs`` (joint encoders, FK, the force sensor); on the first
+tick of every 50 Hz period the rollout calls ``predict`` with that obs, then ``step`` with the same obs;
+``step`` returns the commanded end-effector position for t_k + dt, which the inner controller (DLS IK +
+joint servos) tracks over the next five 500 Hz physics steps.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+import jax.numpy as jnp
+
+
+class Task(NamedTuple):
+    """The fixed task of a pHRC experiment: start and goal (3,) m in the base frame, nominal duration s."""
+
+    start: jnp.ndarray
+    goal: jnp.ndarray
+    duration: jnp.ndarray
+
+
+class Observation(NamedTuple):
+    """What the robot's control computer knows at a 100 Hz tick.
+
+    t () s since the episode start; x (3,) m and xd (3,) m/s: end-effector (flange, site ``ee``) position and
+    velocity from the joint encoders through the DH kinematics; f_h (3,) N: the measured human force on the
+    handle, base frame (FT sensor, handle weight compensated, with bias and noise); q, qd (6,) joint state.
+    """
+
+    t: jnp.ndarray
+    x: jnp.ndarray
+    xd: jnp.ndarray
+    f_h: jnp.ndarray
+    q: jnp.ndarray
+    qd: jnp.ndarray
+
+
+class Command(NamedTuple):
+    """A controller's output at a tick.
+
+    x_cmd (3,) m: commanded end-effector position for the end of the tick (t + dt);
+    f_r (3,) N: the robot's effort in the reference model (for the pHRC metrics, DESIGN §8);
+    kappa (): role-allocation weight (0 for controllers without role allocation);
+    x_ref (3,) m: the reference the controller tracks at t (nominal or blended Y_ref position);
+    aux: any pytree to record per tick (e.g. forecasts); () if none.
+    """
+
+    x_cmd: jnp.ndarray
+    f_r: jnp.ndarray
+    kappa: jnp.ndarray
+    x_ref: jnp.ndarray
+    aux: Any = ()
+
+
+class Controller(NamedTuple):
+    """init(params, task, obs0) -> state; step(params, state, obs) -> (state, Command);
+    predict(params, state, obs) -> state, or None for controllers without a 50 Hz predictor."""
+
+    init: Callable[[Any, Task, Observation], Any]
+    step: Callable[[Any, Any, Observation], tuple[Any, Command]]
+    predict: Callable[[Any, Any, Observation], Any] | None = None

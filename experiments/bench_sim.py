@@ -1,0 +1,367 @@
+"""Benchmark the MJX pHRC simulator against C MuJoCo on all CPU cores of the same machine.
+
+Physics steps per second (episodes x 10 s x 500 Hz / wall time, compile time reported separately):
+
+(a) open loop  — the UR5 model, constant joint-servo setpoints, B episodes of 10 s:
+    MJX ``jit(vmap(scan(mjx.step)))`` vs C MuJoCo ``mujoco.rollout`` (persistent thread pool, all cores,
+    chunks of 100 steps so the state output fits in memory).
+(b) closed loop — the full simulator (`sim.rollout`): plain impedance control at 100 Hz, DLS IK, simulated
+    human, force sensor, clearance bookkeeping at 500 Hz, avoid scenes. C side: ``mujoco.rollout`` in
+    100 Hz chunks of 5 physics steps, with the same controller/human/IK functions jit-compiled for the CPU
+    backend between chunks (batched over episodes; the human sees the end-effector point only and no
+    clearance is computed, so the C side does slightly less work than the MJX side).
+(c) closed loop + a 50 Hz predictor hook: (b) with `sim.controllers.with_predictor` running a real jit'd
+    predictor every 20 ms. DTRT's estimator does not exist yet (issue 7), so the predictor here is the
+    constant-velocity predictor (labelled as such in the results).
+
+Items run in priority order (4096 episodes first, the acceptance size) and each is skipped if the
+deadline would be passed; ``results/bench_sim.json`` is rewritten atomically after every item.
+
+    python experiments/bench_sim.py --sizes 8 --duration 1 --out /tmp/bench.json     # CPU smoke run
+    python experiments/bench_sim.py --sizes 1024 4096 16384 --deadline-s 300          # GPU
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import platform
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from mujoco import mjx
+from mujoco import rollout as mj_rollout
+
+from dtrt_jax import config as C
+from dtrt_jax.control import impedance
+from dtrt_jax.fileio import enable_compilation_cache, write_text
+from dtrt_jax.sim import controllers, human, rollout, scene, ur5
+
+CHUNK = 100
+
+
+def _start_pose(cfg: C.SimConfig) -> np.ndarray:
+    q = ur5.solve_ik(
+        jnp.asarray(cfg.scene.start, jnp.float32),
+        jnp.asarray(ur5.TOOL_DOWN, jnp.float32),
+        jnp.asarray(ur5.Q_SEED, jnp.float32),
+    )
+    return np.asarray(q, np.float64)
+
+
+def _open_loop_inputs(cfg, b: int, seed: int):
+    rng = np.random.default_rng(seed)
+    q0 = _start_pose(cfg)
+    qpos = q0 + rng.uniform(-0.02, 0.02, (b, 6))
+    ctrl = q0 + rng.uniform(-0.02, 0.02, (b, 6))
+    mocap = np.array([[0.45, 0.0, 0.20 - 0.04 - 0.15], [0.0, 0.0, -10.0]])  # a low obstacle on the path
+    return qpos, ctrl, mocap
+
+
+def mjx_open_loop(m, cfg, b: int, n_steps: int, seed: int = 0) -> dict:
+    mx = mjx.put_model(m, impl="jax")
+    d0 = mjx.make_data(mx, impl="jax")
+    qpos, ctrl, mocap = _open_loop_inputs(cfg, b, seed)
+
+    def episode(qp, u):
+        d = d0.replace(qpos=qp, ctrl=u, mocap_pos=jnp.asarray(mocap, jnp.float32))
+        d = jax.lax.scan(lambda d, _: (mjx.step(mx, d), None), d, None, length=n_steps)[0]
+        return d.qpos
+
+    f = jax.jit(jax.vmap(episode))
+    args = (jnp.asarray(qpos, jnp.float32), jnp.asarray(ctrl, jnp.float32))
+    t0 = time.perf_counter()
+    c = f.lower(*args).compile()
+    t_compile = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    out = np.asarray(jax.block_until_ready(c(*args)))
+    t_run = time.perf_counter() - t0
+    assert np.isfinite(out).all()
+    return {"compile_s": t_compile, "run_s": t_run, "physics_steps_per_s": b * n_steps / t_run}
+
+
+def c_open_loop(m, cfg, b: int, n_steps: int, nthread: int, seed: int = 0) -> dict:
+    qpos, ctrl, mocap = _open_loop_inputs(cfg, b, seed)
+    datas = []
+    for _ in range(nthread):
+        d = mujoco.MjData(m)
+        d.mocap_pos[:] = mocap
+        datas.append(d)
+    spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+    nstate = mujoco.mj_stateSize(m, spec)
+    state0 = np.zeros((b, nstate))
+    state0[:, 1:7] = qpos
+    control = ctrl[:, None, :]
+    chunk = min(CHUNK, n_steps)
+    state_buf = np.empty((b, chunk, nstate))
+    sens_buf = np.empty((b, chunk, m.nsensordata))
+    t0 = time.perf_counter()
+    with mj_rollout.Rollout(nthread=nthread) as r:
+        state = state0
+        for _ in range(n_steps // chunk):
+            r.rollout(m, datas, state, control, nstep=chunk, state=state_buf, sensordata=sens_buf)
+            state = state_buf[:, -1].copy()
+    t_run = time.perf_counter() - t0
+    assert np.isfinite(state).all()
+    return {"run_s": t_run, "physics_steps_per_s": b * (n_steps // chunk) * chunk / t_run, "nthread": nthread}
+
+
+def _closed_loop_args(b: int, seed: int):
+    keys = jax.random.split(jax.random.key(seed), b)
+    return keys, jnp.full((b,), scene.CASE_AVOID, jnp.int32), jnp.ones((b,), bool)
+
+
+def mjx_closed_loop(cfg, controller, params, b: int, seed: int = 0) -> dict:
+    sim = rollout.make_simulator(cfg, controller)
+    run = rollout.batched(sim)
+    args = _closed_loop_args(b, seed)
+    t0 = time.perf_counter()
+    c = run.lower(args[0], params, args[1], args[2]).compile()
+    t_compile = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    ep = jax.block_until_ready(c(args[0], params, args[1], args[2]))
+    t_run = time.perf_counter() - t0
+    o = jax.tree.map(np.asarray, ep.outcome)
+    steps = b * int(round(cfg.duration * cfg.physics_hz))
+    return {
+        "compile_s": t_compile,
+        "run_s": t_run,
+        "physics_steps_per_s": steps / t_run,
+        "success_rate": float(o.success.mean()),
+    }
+
+
+def c_closed_loop(cfg, b: int, nthread: int, seed: int = 0) -> dict:
+    """C MuJoCo physics in 100 Hz chunks; impedance controller, human and DLS IK jit-compiled for the CPU."""
+    cpu = jax.devices("cpu")[0]
+    m = ur5.make_model(cfg.ur5.n_obstacles, cfg.ur5)
+    ix = ur5.ModelIndex(m)
+    n_sub = cfg.physics_hz // cfg.control_hz
+    dt_c = 1.0 / cfg.control_hz
+    n_ticks = int(round(cfg.duration * cfg.control_hz))
+    ctrl_fn = controllers.impedance_controller(dt_c)
+    rot_des = jnp.asarray(ur5.TOOL_DOWN, jnp.float32)
+    kv_over_kp = jnp.asarray(ix.kv / ix.kp, jnp.float32)
+    gravity = jnp.asarray(m.opt.gravity, jnp.float32)
+    step_limit = cfg.inner.joint_speed_limit * dt_c
+    frac = jnp.arange(n_sub, dtype=jnp.float32) / n_sub
+
+    with jax.default_device(cpu):
+        params = impedance.params_from_config()
+        keys = jax.random.split(jax.random.key(seed), b)
+        scenes = jax.vmap(lambda k: scene.sample_scene(k, cfg, scene.CASE_AVOID, True))(keys)
+        q0 = jnp.asarray(_start_pose(cfg), jnp.float32)
+
+        def observe(q, qd, f_site, bias, key, t):
+            x, rot, jac = ur5.fk_jacobian(q)
+            f = -(rot @ f_site) - ix.handle_mass * gravity  # the ft site frame is the tool frame
+            f = f + bias + cfg.sensor.noise_std * jax.random.normal(key, (3,))
+            from dtrt_jax.sim.interface import Observation
+
+            return Observation(t, x, jac[:3] @ qd, f, q, qd)
+
+        def init(sc, q, qd, f_site, key):
+            obs = observe(q, qd, f_site, sc.sensor_bias, key, jnp.zeros(()))
+            return (ctrl_fn.init(params, sc.task, obs), human.init_state(ix.n_obstacles), q)
+
+        def tick(sc, carry, q, qd, f_site, key, t):
+            cstate, hstate, q_c = carry
+            obs = observe(q, qd, f_site, sc.sensor_bias, key, t)
+            hstate, f_h, _, _ = human.step(sc.human, sc.plan, hstate, sc.task, t, obs.x, obs.xd, dt_c)
+            f_h = jnp.where(sc.human_active, f_h, 0.0)
+            cstate, cmd = ctrl_fn.step(params, cstate, obs)
+            q_ik = ur5.dls_ik_step(q_c, cmd.x_cmd, rot_des, cfg.inner.ik_damping, cfg.inner.ik_iterations)
+            dq = jnp.clip(q_ik - q_c, -step_limit, step_limit)
+            ctrl = q_c + frac[:, None] * dq + kv_over_kp * dq / dt_c  # (n_sub, 6)
+            return (cstate, hstate, q_c + dq), ctrl, f_h
+
+        init_b = jax.jit(jax.vmap(init))
+        tick_b = jax.jit(jax.vmap(tick, in_axes=(0, 0, 0, 0, 0, 0, None)))
+
+        spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+        ctrl_spec = (
+            mujoco.mjtState.mjSTATE_CTRL
+            | mujoco.mjtState.mjSTATE_XFRC_APPLIED
+            | mujoco.mjtState.mjSTATE_MOCAP_POS
+        )
+        nstate = mujoco.mj_stateSize(m, spec)
+        datas = [mujoco.MjData(m) for _ in range(nthread)]
+        state = np.zeros((b, nstate))
+        state[:, 1:7] = np.asarray(q0)
+        control = np.zeros((b, n_sub, mujoco.mj_stateSize(m, ctrl_spec)))
+        xfrc_at = m.nu + ix.handle_body * 6
+        mocap_at = m.nu + m.nbody * 6
+        control[:, :, mocap_at:] = np.asarray(scenes.obstacles.pos, np.float64).reshape(b, 1, -1)
+        state_buf = np.empty((b, n_sub, nstate))
+        sens_buf = np.empty((b, n_sub, m.nsensordata))
+        f_site = np.zeros((b, 3), np.float32)
+        fa = ix.force_adr
+
+        t0 = time.perf_counter()
+        noise_keys = jax.vmap(lambda k: jax.random.fold_in(k, 1))(keys)
+        q = jnp.broadcast_to(q0, (b, 6))
+        carry = init_b(scenes, q, jnp.zeros((b, 6)), jnp.asarray(f_site), noise_keys)
+        # compile the tick once (reported separately), on the initial state
+        tick_c = tick_b.lower(scenes, carry, q, q, jnp.asarray(f_site), noise_keys, jnp.zeros(())).compile()
+        t_compile = time.perf_counter() - t0
+        t_ctrl = t_phys = 0.0
+        t0 = time.perf_counter()
+        with mj_rollout.Rollout(nthread=nthread) as r:
+            for k in range(n_ticks):
+                ta = time.perf_counter()
+                qpos = jnp.asarray(state[:, 1:7], jnp.float32)
+                qvel = jnp.asarray(state[:, 7:13], jnp.float32)
+                keys_k = jax.vmap(lambda kk, k=k: jax.random.fold_in(kk, k))(noise_keys)
+                carry, ctrl, f_h = tick_c(
+                    scenes, carry, qpos, qvel, jnp.asarray(f_site), keys_k, jnp.asarray(k * dt_c)
+                )
+                control[:, :, : m.nu] = np.asarray(ctrl)
+                control[:, :, xfrc_at : xfrc_at + 3] = np.asarray(f_h)[:, None, :]
+                tb = time.perf_counter()
+                r.rollout(
+                    m,
+                    datas,
+                    state,
+                    control,
+                    control_spec=ctrl_spec,
+                    nstep=n_sub,
+                    state=state_buf,
+                    sensordata=sens_buf,
+                )
+                state = state_buf[:, -1].copy()
+                f_site = sens_buf[:, -1, fa : fa + 3].astype(np.float32)
+                tc = time.perf_counter()
+                t_ctrl += tb - ta
+                t_phys += tc - tb
+        t_run = time.perf_counter() - t0
+    steps = b * n_ticks * n_sub
+    return {
+        "compile_s": t_compile,
+        "run_s": t_run,
+        "physics_steps_per_s": steps / t_run,
+        "physics_s": t_phys,
+        "controller_s": t_ctrl,
+        "physics_only_steps_per_s": steps / t_phys,
+        "nthread": nthread,
+    }
+
+
+def main(argv=None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--sizes", type=int, nargs="+", default=[1024, 4096, 16384])
+    ap.add_argument("--modes", nargs="+", default=["b", "a", "a_c", "b_c", "c"], help="a, a_c, b, b_c, c")
+    ap.add_argument("--duration", type=float, default=10.0)
+    ap.add_argument("--deadline-s", type=float, default=300.0, help="skip items that would end after this")
+    ap.add_argument("--threads", type=int, default=os.cpu_count())
+    ap.add_argument("--out", type=Path, default=Path("results/bench_sim.json"))
+    ap.add_argument("--cache", type=str, default=None, help="JAX compilation cache dir")
+    args = ap.parse_args(argv)
+    enable_compilation_cache(args.cache)
+    t_start = time.perf_counter()
+
+    cfg = C.SimConfig(duration=args.duration, record_series=False)
+    n_steps = int(round(args.duration * cfg.physics_hz))
+    m = ur5.make_model(cfg.ur5.n_obstacles, cfg.ur5)
+    dt = 1.0 / cfg.control_hz
+    imp = impedance.params_from_config()
+    pred_ctrl = controllers.with_predictor(
+        controllers.impedance_controller(dt), jax.jit(controllers.constant_velocity_predictor(dt, 12))
+    )
+    result = {
+        "what": "MJX pHRC simulator vs C MuJoCo, physics steps per second",
+        "machine": {
+            "device": str(jax.devices()[0].device_kind),
+            "backend": jax.default_backend(),
+            "cpu_count": os.cpu_count(),
+            "c_threads": args.threads,
+            "platform": platform.platform(),
+            "jax": jax.__version__,
+            "mujoco": mujoco.__version__,
+        },
+        "episode": {"duration_s": args.duration, "physics_hz": cfg.physics_hz, "steps": n_steps},
+        "modes": {
+            "a": "open loop, MJX (jit(vmap(scan(mjx.step))))",
+            "a_c": "open loop, C MuJoCo mujoco.rollout on all cores",
+            "b": "closed loop, MJX: impedance control + simulated human + DLS IK + sensor + clearance",
+            "b_c": "closed loop, C MuJoCo rollout in 100 Hz chunks + the same controller/human/IK jit'd on CPU",
+            "c": "closed loop, MJX, + 50 Hz predictor hook running a constant-velocity predictor (DTRT: issue 7)",
+        },
+        "config": dataclasses.asdict(cfg),
+        "results": [],
+    }
+    # priority: everything at the acceptance size (4096) first, then the cheap open-loop items, then the
+    # items that need a fresh compile of the closed loop, the slow C closed loop last
+    sizes = sorted(args.sizes)
+    order = {"b": 0, "a": 1, "a_c": 2, "b_c": 3, "c": 4}
+    items = [(mode, 4096) for mode in sorted(args.modes, key=order.get) if 4096 in sizes]
+    others = [s for s in sizes if s != 4096]
+    items += [(mode, s) for s in others[::-1] for mode in ("a", "a_c") if mode in args.modes]
+    items += [(mode, s) for s in others[::-1] for mode in ("b", "c") if mode in args.modes]
+    items += [("b_c", s) for s in others if "b_c" in args.modes]
+    rate: dict = {}
+
+    def expected(mode, s):
+        if mode not in rate:
+            return 60.0
+        r, comp = rate[mode]
+        return s * n_steps / r + comp
+
+    for mode, s in items:
+        elapsed = time.perf_counter() - t_start
+        if elapsed + expected(mode, s) > args.deadline_s:
+            result["results"].append({"mode": mode, "episodes": s, "skipped": "deadline"})
+            print(f"{mode:4s} {s:6d}: skipped (deadline)")
+            continue
+        if mode == "a":
+            r = mjx_open_loop(m, cfg, s, n_steps)
+        elif mode == "a_c":
+            r = c_open_loop(m, cfg, s, n_steps, args.threads)
+        elif mode == "b":
+            r = mjx_closed_loop(cfg, controllers.impedance_controller(dt), imp, s)
+        elif mode == "b_c":
+            r = c_closed_loop(cfg, s, args.threads)
+        elif mode == "c":
+            r = mjx_closed_loop(cfg, pred_ctrl, (imp, ()), s)
+            r["predictor"] = "constant velocity (a stand-in until DTRT's online estimator exists)"
+        else:
+            raise ValueError(f"unknown mode {mode!r}")
+        rate[mode] = (r["physics_steps_per_s"], r.get("compile_s", 0.0))
+        result["results"].append({"mode": mode, "episodes": s, **r})
+        write_text(args.out, json.dumps(result, indent=2))
+        comp = f"compile {r['compile_s']:6.1f} s" if "compile_s" in r else " " * 17
+        print(
+            f"{mode:4s} {s:6d}: {r['physics_steps_per_s'] / 1e6:9.4g} M steps/s  run {r['run_s']:6.1f} s  {comp}"
+        )
+
+    # ratios MJX / C at equal sizes
+    by = {(r["mode"], r["episodes"]): r for r in result["results"] if "physics_steps_per_s" in r}
+    result["ratios"] = {
+        f"{mj}/{c}@{s}": by[(mj, s)]["physics_steps_per_s"] / by[(c, s)]["physics_steps_per_s"]
+        for s in sizes
+        for mj, c in (("a", "a_c"), ("b", "b_c"))
+        if (mj, s) in by and (c, s) in by
+    }
+    result["total_s"] = time.perf_counter() - t_start
+    write_text(args.out, json.dumps(result, indent=2))
+    print(
+        f"\n{'mode':5s} {'episodes':>8s} {'M steps/s':>10s} {'compile s':>10s}   ({result['machine']['device']})"
+    )
+    for r in result["results"]:
+        if "physics_steps_per_s" in r:
+            print(
+                f"{r['mode']:5s} {r['episodes']:8d} {r['physics_steps_per_s'] / 1e6:10.4g} {r.get('compile_s', 0):10.1f}"
+            )
+    for k, v in result["ratios"].items():
+        print(f"ratio {k}: {v:.1f}x")
+    print(f"wrote {args.out}")
+    return result
+
+
+if __name__ == "__main__":
+    main()

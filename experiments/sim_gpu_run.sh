@@ -1,0 +1,20 @@
+#!/usr/bin/env bash
+# One GPU device call for issue 6: install the MuJoCo wheels, run the acceptance experiment, then the
+# benchmark with whatever time is left (items that would pass the deadline are skipped and listed).
+# Everything is written into $OUT; copy the JSON into results/ afterwards.
+#   run from the repository root, with .whl carried (../shared/tools/device-wheels.sh)
+set -uo pipefail
+T0=$(date +%s)
+BUDGET=${BUDGET:-440}
+OUT=${OUT:-/tmp/out}
+mkdir -p "$OUT"
+python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --target /tmp/site .whl/*.whl || exit 1
+export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1
+nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv | tee "$OUT/gpu.txt"
+python3 experiments/sim_acceptance.py --n "${N_ACCEPT:-2048}" --out "$OUT/sim_acceptance.json" --cache /tmp/jaxcache \
+  2>&1 | grep -v "import warp" | tee "$OUT/acceptance.log"
+LEFT=$(( BUDGET - ($(date +%s) - T0) - 15 ))
+echo "bench deadline: ${LEFT} s"
+python3 experiments/bench_sim.py --sizes 1024 4096 16384 --deadline-s "$LEFT" --out "$OUT/bench_sim.json" \
+  --cache /tmp/jaxcache 2>&1 | grep -v "import warp" | tee "$OUT/bench.log"
+echo "total $(( $(date +%s) - T0 )) s"
