@@ -94,3 +94,32 @@ def plot_prediction(history: np.ndarray, most_likely: np.ndarray, samples: np.nd
         ax.set_aspect("equal", adjustable="datalim")
     axes[0].legend(loc="best", fontsize=8)
     return save_figure(fig, path)
+
+
+def plot_prediction_grid(w, most_likely: np.ndarray, samples: np.ndarray, path, title: str = "") -> Path:
+    """Windows (past, ground truth) with most-likely predictions (B, T_fut, 3) and samples (B, N, T_fut, 3),
+    relative to the last observed point, as top views (mm)."""
+    plt = _plt()
+    B = most_likely.shape[0]
+    cols = min(B, 3)
+    rows = int(np.ceil(B / cols))
+    fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 4.0 * rows), squeeze=False)
+    past, fut = np.asarray(w.past_pos) * 1e3, np.asarray(w.fut_pos) * 1e3
+    for b, ax in enumerate(axes.flat):
+        if b >= B:
+            ax.axis("off")
+            continue
+        for s in samples[b] * 1e3:
+            ax.plot(np.r_[0, s[:, 0]], np.r_[0, s[:, 1]], color="tab:orange", alpha=0.25, lw=0.8)
+        ax.plot(past[b, :, 0], past[b, :, 1], "o-", color="k", ms=3, label="past")
+        ax.plot(np.r_[0, fut[b, :, 0]], np.r_[0, fut[b, :, 1]], "o-", color="tab:green", ms=3, label="ground truth")
+        ml = most_likely[b] * 1e3
+        ax.plot(np.r_[0, ml[:, 0]], np.r_[0, ml[:, 1]], "s-", color="tab:blue", ms=3, label="most likely")
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.set_xlabel("x [mm]")
+        ax.set_ylabel("y [mm]")
+    axes.flat[0].plot([], [], color="tab:orange", alpha=0.6, label=f"{samples.shape[1]} samples")
+    axes.flat[0].legend(fontsize=7, loc="best")
+    if title:
+        fig.suptitle(title)
+    return save_figure(fig, path)

@@ -5,18 +5,21 @@
     future encoder    h_Y = [SelfAttn, CrossAttn(h_Y -> h_X), FF]^m(Embed(Y)) pooled -> MLP -> q(Z|X,Y)
     decoder           one query per future step: PE(T_obs + k) + W [Z, Conv_t(X)],
                       [causal SelfAttn, CrossAttn(-> h_X), FF]^l -> GMM over the step's displacement
-    positions         Ŷ_k = Σ_{j<=k} d_j  (displacements integrated, as RT integrates velocities)
+    positions         Ŷ_k = Σ_{j<=k} d_j  (``output="displacement"``: displacements integrated, as RT
+                      integrates velocities), or the GMM is over Ŷ_k itself (``output="position"``)
 
 Embed = linear projection of the per-step features concatenated with a sinusoidal encoding of the time index,
 then a linear map to d_model. Blocks are pre-norm (LayerNorm before attention and feed-forward). The GMM lives
-in displacement units standardised by the data's per-axis velocity std × dt, so its scales are O(1).
+in standardised units (displacements by the data's per-axis velocity std × dt, positions by the RMS of the
+future positions), so its scales are O(1).
 
 Loss (DESIGN §5.1, weights named w_kl and w_nll; κ is the role-allocation coefficient elsewhere):
     L = w_kl(t) · max(KL(q(Z|X,Y) ‖ p(Z|X)), free_bits) − w_nll · E_q[Σ_k log p(d_k | X, Z)]
 with Z drawn from q by reparameterisation and w_kl ramping linearly over ``kl_anneal_steps``.
 
-Most likely: Z = mean of p(Z|X), each step's displacement = mean of its heaviest component.
-Best-of-N: Z ~ p(Z|X), displacements drawn from the mixtures, then integrated.
+Most likely: Z = mean of p(Z|X), each step's outcome = the mean of its heaviest component (the usual
+shortcut for the mixture's mode). Best-of-N: Z ~ p(Z|X), each step drawn from its mixture (independently,
+as the model factorises given Z), integrated when the outcome is a displacement.
 """
 
 from __future__ import annotations
@@ -170,7 +173,12 @@ def make_model(
     module = TransformerCVAE(cfg, t_obs, t_fut)
     n_feat = base.n_features(stats, cfg.absolute_position)
     vel_std = np.asarray(stats.in_std)[3:6]
-    disp_scale = jnp.asarray(vel_std * dt, jnp.float32)  # displacement units per step
+    if cfg.output == "displacement":
+        out_scale = jnp.asarray(vel_std * dt, jnp.float32)  # displacement per step, m
+    elif cfg.output == "position":
+        out_scale = jnp.asarray(stats.fut_std, jnp.float32)  # position relative to the last observation, m
+    else:
+        raise ValueError(f"output must be 'displacement' or 'position', got {cfg.output!r}")
     fut_scale = jnp.asarray(np.concatenate([np.asarray(stats.fut_std), vel_std]), jnp.float32)
     K = cfg.n_components
 
@@ -191,7 +199,7 @@ def make_model(
     def loss(params, w, key, step):
         x = features(w)
         y = jnp.concatenate([w.fut_pos, w.fut_vel], axis=-1) / fut_scale
-        target = base.displacements(w.fut_pos) / disp_scale
+        target = (base.displacements(w.fut_pos) if cfg.output == "displacement" else w.fut_pos) / out_scale
         memory, (mu_p, lv_p) = module.apply(params, x, method=TransformerCVAE.encode_past)
         mu_q, lv_q = module.apply(params, y, memory, method=TransformerCVAE.encode_future)
         z = mu_q + jnp.exp(0.5 * lv_q) * jax.random.normal(key, mu_q.shape, mu_q.dtype)
@@ -202,11 +210,12 @@ def make_model(
         w_kl = cfg.w_kl * jnp.minimum(1.0, step / max(cfg.kl_anneal_steps, 1))
         total = cfg.w_nll * nll + w_kl * jnp.maximum(kl, cfg.free_bits)
         # The NLL in metres (the standardisation's log-Jacobian added back), comparable across data sets.
-        nll_m = nll + t_fut * jnp.sum(jnp.log(disp_scale))
+        nll_m = nll + t_fut * jnp.sum(jnp.log(out_scale))
         return total, {"loss": total, "nll": nll, "nll_m": nll_m, "kl": kl, "w_kl": w_kl}
 
     def integrate(d):
-        return jnp.cumsum(d * disp_scale, axis=-2)
+        d = d * out_scale
+        return jnp.cumsum(d, axis=-2) if cfg.output == "displacement" else d
 
     def most_likely(params, h):
         x = features(h)
