@@ -205,6 +205,9 @@ class TransformerCVAEConfig:
     n_components: int = 4
     covariance: str = "diag"
     """GMM covariance per component: "diag" or "full" (Cholesky)"""
+    output: str = "displacement"
+    """what each step's GMM is over: "displacement" (per-step displacement, integrated to positions, as RT
+    integrates velocities) or "position" (the position relative to the last observation, directly)"""
     absolute_position: bool = False
     """append standardised absolute positions to the inputs (pHRC branches, DESIGN §4.2)"""
     w_kl: float = 1.0
