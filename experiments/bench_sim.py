@@ -358,7 +358,7 @@ def main(argv=None) -> dict:
                 f"{r['mode']:5s} {r['episodes']:8d} {r['physics_steps_per_s'] / 1e6:10.4g} {r.get('compile_s', 0):10.1f}"
             )
     for k, v in result["ratios"].items():
-        print(f"ratio {k}: {v:.1f}x")
+        print(f"ratio {k}: {v:.3g}x")
     print(f"wrote {args.out}")
     return result
 

@@ -12,6 +12,7 @@ and prints a summary. One compiled program (outcomes only, no time series).
 
     python experiments/sim_acceptance.py --n 2048                  # GPU: 4096 episodes of 10 s
     python experiments/sim_acceptance.py --n 4 --duration 10       # CPU smoke run
+    python experiments/sim_acceptance.py --plot results/sim_clearance.png --from-json results/sim_acceptance.json
 """
 
 from __future__ import annotations
@@ -91,7 +92,14 @@ def main(argv=None) -> dict:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", type=Path, default=Path("results/sim_acceptance.json"))
     ap.add_argument("--cache", type=str, default=None, help="JAX compilation cache dir")
+    ap.add_argument("--plot", type=Path, default=None, help="also draw the clearance histogram (PNG)")
+    ap.add_argument("--from-json", type=Path, default=None, help="only plot, from an earlier result")
     args = ap.parse_args(argv)
+    if args.from_json is not None:
+        result = json.loads(args.from_json.read_text())
+        if args.plot is not None:
+            plot_clearance(result, args.plot)
+        return result
     enable_compilation_cache(args.cache)
 
     cfg = C.SimConfig(duration=args.duration, record_series=False)
@@ -159,7 +167,32 @@ def main(argv=None) -> dict:
         print(f"  {k:4s}: {v['episodes']} episodes, success {v['success_rate']}")
     print(f"robot alone: collisions {ra['collision_rate']:.1%}")
     print(f"passed: {s['passed']}; wrote {args.out}")
+    if args.plot is not None:
+        plot_clearance(result, args.plot)
     return result
+
+
+def plot_clearance(result: dict, path: Path) -> None:
+    """Histogram of the minimum arm-obstacle clearance of the human-guided episodes."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from dtrt_jax.plots import save_figure
+
+    h = result["summary"]["with_human"]["min_clearance_histogram"]
+    edges = 100 * np.asarray(h["edges_m"])
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    ax.bar(edges[:-1], h["counts"], width=np.diff(edges), align="edge", color="tab:blue", alpha=0.85)
+    wh = result["summary"]["with_human"]
+    ax.set(
+        xlabel="minimum arm-obstacle clearance [cm]",
+        ylabel="episodes",
+        title=f"{wh['episodes']} avoid episodes, success {wh['success_rate']:.1%} ({result['machine']['device']})",
+    )
+    save_figure(fig, path)
+    print(f"wrote {path}")
 
 
 if __name__ == "__main__":

@@ -15,6 +15,6 @@ python3 experiments/sim_acceptance.py --n "${N_ACCEPT:-2048}" --out "$OUT/sim_ac
   2>&1 | grep -v "import warp" | tee "$OUT/acceptance.log"
 LEFT=$(( BUDGET - ($(date +%s) - T0) - 15 ))
 echo "bench deadline: ${LEFT} s"
-python3 experiments/bench_sim.py --sizes 1024 4096 16384 --deadline-s "$LEFT" --out "$OUT/bench_sim.json" \
+python3 experiments/bench_sim.py --sizes ${SIZES:-1024 4096 16384} --modes ${MODES:-b a a_c b_c c} --deadline-s "$LEFT" --out "$OUT/bench_sim.json" \
   --cache /tmp/jaxcache 2>&1 | grep -v "import warp" | tee "$OUT/bench.log"
 echo "total $(( $(date +%s) - T0 )) s"

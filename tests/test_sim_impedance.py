@@ -81,3 +81,32 @@ def test_minimum_jerk_profile(t):
         for tt in np.linspace(0, 4, 401)
     )
     assert vmax == pytest.approx(1.875 * float(jnp.linalg.norm(x1 - x0)) / dur, rel=1e-4)
+
+
+def test_dcgt_controller_adapter_follows_nominal_and_yields_to_force():
+    """The DCGT adapter (no physics): with f_h = 0 the command follows the nominal path at kappa = 1/2; a
+    steady push raises kappa and moves the command along the push."""
+    from dtrt_jax import config as C
+    from dtrt_jax.control.dcgt import DCGTParams
+    from dtrt_jax.sim import controllers, scene
+    from dtrt_jax.sim.interface import Observation
+
+    task = scene.make_task(C.SimConfig())
+    ctrl = controllers.dcgt_controller(0.01)
+    params = DCGTParams.from_config()
+    zero = jnp.zeros(3)
+    obs = Observation(jnp.asarray(0.0), task.start, zero, zero, jnp.zeros(6), jnp.zeros(6))
+    state = ctrl.init(params, task, obs)
+    step = jax.jit(ctrl.step)
+    for k in range(200):
+        t = jnp.asarray(k * 0.01)
+        state, cmd = step(params, state, obs._replace(t=t))
+    x_nom, _, _ = impedance.minimum_jerk(task.start, task.goal, task.duration, jnp.asarray(2.0))
+    np.testing.assert_allclose(cmd.x_cmd, x_nom, atol=2e-4)
+    np.testing.assert_allclose(cmd.kappa, 0.5, atol=1e-3)
+    push = jnp.array([0.0, 0.0, 20.0])
+    for k in range(200, 300):
+        state, cmd = step(params, state, obs._replace(t=jnp.asarray(k * 0.01), f_h=push))
+    x_nom, _, _ = impedance.minimum_jerk(task.start, task.goal, task.duration, jnp.asarray(3.0))
+    assert float(cmd.kappa) > 0.9
+    assert float(cmd.x_cmd[2] - x_nom[2]) > 0.01

@@ -150,3 +150,26 @@ def test_forward_mode_derivative_through_physics_matches_finite_differences():
     h = 5.0
     fd = (f(k0 + h) - f(k0 - h)) / (2 * h)
     np.testing.assert_allclose(tangent, fd, rtol=0.05)
+
+
+def test_episodes_to_recording_and_plots(run, tmp_path):
+    """Simulated episodes -> the pHRC recording schema -> NPZ -> the `dtrt sim plot` figures."""
+    from dtrt_jax.data import phrc
+    from dtrt_jax.sim import plots, record
+
+    rec = record.to_recording(run, CFG, seed=7, trim_s=0.5, config="{}")
+    assert rec.n_episodes == 3 and rec.frequency == CFG.control_hz
+    np.testing.assert_array_equal(rec.case, [scene.CASE_AVOID, scene.CASE_AVOID, scene.CASE_FREE])
+    # reached episodes are cut 0.5 s after the goal; the robot-alone one (never reached) is kept whole
+    reach = np.round(run.outcome.time_to_goal[[0, 2]] * CFG.control_hz).astype(int)
+    np.testing.assert_array_equal(rec.lengths[[0, 2]], reach + 51)
+    assert rec.lengths[1] == rollout.n_ticks(CFG)
+    path = phrc.save(tmp_path / "rec.npz", rec)
+    back = phrc.load(path)
+    np.testing.assert_allclose(back.episode(0)["x"], run.series.x[0, : rec.lengths[0]])
+    np.testing.assert_array_equal(back.episodes["with_human"], [True, False, False])
+    for p in (
+        plots.plot_paths(back, tmp_path / "paths.png"),
+        plots.plot_forces(back, tmp_path / "forces.png"),
+    ):
+        assert p.stat().st_size > 10_000

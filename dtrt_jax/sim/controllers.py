@@ -9,6 +9,10 @@
   ``history`` samples of [x, xd, f_h] and a forecast refreshed by ``predict`` — for benchmarks and for
   estimators that only forecast; the forecast is recorded per tick in ``Command.aux``.
 - `constant_velocity_predictor`: a real (small, jit-able) predictor for that hook.
+- `dcgt_controller`: DCGT role allocation + the closed-loop admittance step (`control.admittance`), with
+  both players' references from a ``reference_fn`` (default: the task's nominal path for both, i.e. DCGT
+  without a predictor). DTRT plugs in by supplying the two branches' forecasts through ``predict`` and a
+  ``reference_fn`` that evaluates them at the tick (issue 7).
 """
 
 from __future__ import annotations
@@ -18,7 +22,8 @@ from typing import Any, NamedTuple
 
 import jax.numpy as jnp
 
-from dtrt_jax.control import impedance
+from dtrt_jax.control import admittance, impedance
+from dtrt_jax.control.dcgt import RefPoint
 from dtrt_jax.sim.interface import Command, Controller, Observation, Task
 
 
@@ -122,3 +127,51 @@ def constant_velocity_predictor(dt: float, horizon: int = 12):
         return x_last[None, :] + steps * dt * v[None, :]
 
     return predictor
+
+
+class DCGTControllerState(NamedTuple):
+    task: Task
+    model: admittance.AdmittanceState
+    aux: Any
+    """whatever ``predict`` keeps (forecasts); () without a predictor"""
+
+
+def nominal_reference(task: Task, aux, t) -> admittance.Reference:
+    """Both players track the task's minimum-jerk nominal path (no predictor)."""
+    x, v, a = impedance.minimum_jerk(task.start, task.goal, task.duration, t)
+    return admittance.Reference.shared(RefPoint(x, v, a))
+
+
+def dcgt_controller(
+    dt: float,
+    solver: str = "diagonal",
+    reference_fn: Callable = nominal_reference,
+    predict: Callable | None = None,
+    aux_init: Callable | None = None,
+) -> Controller:
+    """DCGT role allocation in the simulator; params = `control.dcgt.DCGTParams` (alpha, kappa_gap, Q, R,
+    M, D, K: traced leaves, so sweeps vmap over them and gradients flow into them).
+
+    ``reference_fn(task, aux, t) -> admittance.Reference`` gives both players' references at the tick;
+    ``predict(params, aux, obs) -> aux`` (optional) refreshes ``aux`` at 50 Hz, ``aux_init(params, task,
+    obs0) -> aux`` makes the first one. The command is the admittance state at t + dt; f_r, kappa and the
+    blended x_ref come from the step's info.
+    """
+
+    def init(params, task: Task, obs0: Observation):
+        aux = () if aux_init is None else aux_init(params, task, obs0)
+        return DCGTControllerState(task, admittance.initial_state(obs0.x), aux)
+
+    def step(params, state: DCGTControllerState, obs: Observation):
+        ref = reference_fn(state.task, state.aux, obs.t)
+        model, f_r, info = admittance.admittance_step(params, state.model, obs.f_h, ref, dt=dt, solver=solver)
+        cmd = Command(x_cmd=model.x, f_r=f_r, kappa=info.kappa, x_ref=info.x_ref)
+        return state._replace(model=model), cmd
+
+    hook = None
+    if predict is not None:
+
+        def hook(params, state: DCGTControllerState, obs: Observation):
+            return state._replace(aux=predict(params, state.aux, obs))
+
+    return Controller(init, step, hook)

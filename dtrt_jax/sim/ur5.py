@@ -161,7 +161,8 @@ def make_spec(n_obstacles: int | None = None, cfg: UR5Config = UR5Config()) -> m
 
     world = spec.worldbody
     world.add_light(pos=[0.5, -0.5, 2.0], dir=[-0.2, 0.2, -1.0], diffuse=[0.8, 0.8, 0.8])
-    world.add_camera(name="overview", pos=[1.6, -1.1, 1.0], xyaxes=[0.56, 0.83, 0, -0.35, 0.24, 0.91])
+    # looking back at the robot across the task, world y to the right of the image
+    world.add_camera(name="overview", pos=[1.5, 0.0, 1.1], xyaxes=[0, 1, 0, -0.6, 0, 0.8])
     floor_bits = _FLOOR_BITS if cfg.collide_floor else 0
     world.add_geom(
         name="floor",
