@@ -202,7 +202,9 @@ class TransformerCVAEConfig:
     latent_dim: int = 16
     conv_kernel: int = 3
     """temporal convolution over the past, combined with Z as the decoder's input"""
-    n_components: int = 4
+    n_components: int = 1
+    """mixture components per step. On the generated Traj100k set one component with w_kl = 4 gave the best
+    most-likely accuracy (3-epoch runs, README): Z carries the multi-modality, the Gaussian the noise"""
     covariance: str = "diag"
     """GMM covariance per component: "diag" or "full" (Cholesky)"""
     output: str = "displacement"
@@ -210,7 +212,9 @@ class TransformerCVAEConfig:
     integrates velocities) or "position" (the position relative to the last observation, directly)"""
     absolute_position: bool = False
     """append standardised absolute positions to the inputs (pHRC branches, DESIGN §4.2)"""
-    w_kl: float = 1.0
+    w_kl: float = 4.0
+    """KL weight (β > 1 keeps Z from encoding the future's noise, so decoding at the prior mean -- the
+    most-likely prediction -- stays close to the conditional mean; best-of-20 still ~0.6 x ML)"""
     w_nll: float = 1.0
     kl_anneal_steps: int = 2000
     """w_kl ramps linearly from 0 over this many steps"""
@@ -238,14 +242,16 @@ class TrainConfig:
 
     seed: int = 0
     batch_size: int = 256
-    epochs: int = 40
+    epochs: int = 10
+    """10 epochs of the default 100k set (6,890 steps) is the shipped checkpoint's recipe: ~25 min on 2 CPU
+    cores"""
     lr: float = 1e-3
     warmup_steps: int = 500
     weight_decay: float = 1e-4
     clip_norm: float = 1.0
     steps_per_call: int = 50
     """training steps fused into one compiled call (lax.scan): one dispatch per outer step"""
-    eval_every: int = 1000
+    eval_every: int = 1400
     """evaluate on the validation windows and checkpoint every this many steps"""
     eval_samples: int = 20
     """N of the best-of-N validation metric"""

@@ -155,7 +155,7 @@ def test_free_bits_floor(ds, model):
         cfg = dataclasses.replace(TINY, branch=dataclasses.replace(TINY.branch, free_bits=floor))
         fns = registry.build("dtrt", cfg, ds.stats, 8, 12, ds.dt)
         loss, m = fns.loss(params, w, jax.random.key(0), 10_000)
-        np.testing.assert_allclose(loss, m["nll"] + max(float(m["kl"]), floor), rtol=1e-6)
+        np.testing.assert_allclose(loss, m["nll"] + cfg.branch.w_kl * max(float(m["kl"]), floor), rtol=1e-6)
     kl = transformer_cvae.kl_diag_gaussians
     mu = jnp.ones((2, 4))
     np.testing.assert_allclose(kl(mu, jnp.zeros((2, 4)), mu, jnp.zeros((2, 4))), 0.0, atol=1e-6)

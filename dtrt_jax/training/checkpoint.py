@@ -135,3 +135,20 @@ def append_log(directory: str | os.PathLike, record: dict) -> None:
     """Append one JSON line to DIR/log.jsonl (a log, not a result: append is fine)."""
     with open(Path(directory) / "log.jsonl", "a") as f:
         f.write(json.dumps(record, sort_keys=True) + "\n")
+
+
+def export_best(src: str | os.PathLike, dst: str | os.PathLike) -> Path:
+    """Copy a run's best parameters, meta.json and log into ``dst`` without the optimiser state (a small
+    checkpoint to ship or share; it loads with ``load_predictor`` but cannot be resumed)."""
+    src, dst = Path(src), Path(dst)
+    meta = read_meta(src)
+    if "best" not in meta:
+        raise CheckpointError(f"{src}: no evaluated parameters to export")
+    if dst.exists():
+        shutil.rmtree(dst)
+    dst.mkdir(parents=True)
+    shutil.copytree(src / meta["best"]["dir"], dst / meta["best"]["dir"])
+    if (src / "log.jsonl").exists():
+        shutil.copy2(src / "log.jsonl", dst / "log.jsonl")
+    write_meta(dst, {k: v for k, v in meta.items() if k != "last"} | {"exported_from": str(src)})
+    return dst
