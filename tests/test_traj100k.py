@@ -278,3 +278,14 @@ def test_generator_refuses_bad_config():
         traj100k.generate(dataclasses.replace(SMALL, n=0))
     with pytest.raises(ValueError, match="cannot produce"):
         traj100k.generate(dataclasses.replace(SMALL, max_samples=3, n=10, chunk=16))
+
+
+def test_atomic_files_get_normal_permissions(tmp_path):
+    from dtrt_jax.fileio import write_text
+
+    umask = os.umask(0o022)
+    try:
+        path = write_text(tmp_path / "x.txt", "hi")
+    finally:
+        os.umask(umask)
+    assert (path.stat().st_mode & 0o777) == 0o644
