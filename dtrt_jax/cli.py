@@ -411,8 +411,12 @@ class Train:
     data: Path
     out: Path
     model: str = "dtrt"
-    """model name: dtrt (baselines join as they land)"""
+    """model name: dtrt | rt (Robot Trajectron) | lstm_fc (Franceschi's LSTM+FC) | traj_transformer
+    (Giuliari's Trajectory Transformer); its config is the field of the same name"""
     dtrt: C.DTRTConfig = C.DTRTConfig()
+    rt: C.RTConfig = C.RTConfig()
+    lstm_fc: C.LSTMFCConfig = C.LSTMFCConfig()
+    traj_transformer: C.TrajTransformerConfig = C.TrajTransformerConfig()
     train: C.TrainConfig = C.TrainConfig()
     window: C.WindowConfig = C.WindowConfig()
     resume: bool = True
@@ -424,9 +428,12 @@ class Train:
         from dtrt_jax.training import evaluate, train
 
         enable_compilation_cache()
+        from dtrt_jax.models import registry
+
         model_cfg = getattr(self, self.model, None)
-        if model_cfg is None:
-            _fail(f"unknown model {self.model!r}")
+        if model_cfg is None or self.model not in registry.MODELS:
+            _fail(f"unknown model {self.model!r}; known: {sorted(registry.MODELS)}")
+        train_cfg = registry.resolve_train_config(self.model, self.train)  # "auto": the published optimiser
         ts = traj100k.load(self.data)
         ds = evaluate.dataset_from_file(ts, self.window)
         con = _console()
@@ -436,7 +443,7 @@ class Train:
         )
         info = {"file": str(self.data), "source": ts.source, "n_trajectories": ts.n, "generator": ts.config}
         result = train.train(
-            self.model, model_cfg, self.train, ds, self.out, data_info=info, resume=self.resume,
+            self.model, model_cfg, train_cfg, ds, self.out, data_info=info, resume=self.resume,
             progress=_train_progress(),
         )
         best = result.best.get("metrics", {})
@@ -475,6 +482,9 @@ class Evaluate:
         for name in ("most_likely", f"best_of_{self.n_samples}"):
             if name in r:
                 t.add_row(name, f"{r[name]['ade_mm']:.2f}", f"{r[name]['fde_mm']:.2f}")
+        for name, m in r.get("extra_metrics", {}).items():
+            t.add_row(name, f"{m['ade_mm']:.2f}", f"{m['fde_mm']:.2f}")
+            t.caption = "\n".join(filter(None, [t.caption, f"{name}: {m['description']}"]))
         _console().print(t)
         if self.json is not None:
             write_text(self.json, json.dumps(r, indent=2))

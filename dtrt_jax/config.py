@@ -231,6 +231,79 @@ class DTRTConfig:
     role: str = "robot"
     """which branch this checkpoint is: "robot" or "human" (the human branch reads the extra channels)"""
 
+
+@dataclasses.dataclass(frozen=True)
+class RTConfig:
+    """Robot Trajectron (Song et al., ICRA 2024), the published model (DESIGN §5.3, models/baselines/rt.py).
+
+    Defaults are the released configuration (config/config.json of the authors' code). Positions are
+    scaled by ``position_scale`` ("×15 units") before everything; the state is standardised by fixed stds.
+    """
+
+    history_dim: int = 32
+    """LSTM history encoder size"""
+    future_dim: int = 32
+    """bidirectional LSTM future encoder size (per direction)"""
+    n_classes: int = 25
+    """one categorical latent with this many classes (N = 1, K = 25)"""
+    prior_hidden: int = 32
+    """hidden layer of the p(z|x) MLP (q(z|x,y) is a single linear layer, as released)"""
+    decoder_dim: int = 128
+    """GRU decoder size"""
+    position_scale: float = 15.0
+    """positions (and so velocities, accelerations) are multiplied by this"""
+    state_std: tuple[float, float, float] = (3.0, 2.0, 1.0)
+    """fixed standardisation of [p_rel, v, a] in scaled units"""
+    kl_weight: float = 100.0
+    kl_weight_start: float = 0.0
+    kl_crossover: int = 400
+    """the KL weight rises sigmoidally from kl_weight_start to kl_weight, centred on this step"""
+    kl_sigmoid_divisor: float = 4.0
+    """the sigmoid's width is kl_crossover / kl_sigmoid_divisor steps"""
+    kl_min: float = 0.07
+    """floor (nats) under the batch-mean KL"""
+    z_logit_clip_start: float = 0.05
+    z_logit_clip_final: float = 5.0
+    z_logit_clip_crossover: int = 300
+    z_logit_clip_divisor: float = 5.0
+    """training clips the zero-mean latent logits to ±c(step), c rising sigmoidally"""
+    log_p_max: float = 6.0
+    """per-step clamp (from above) of the mixture log-likelihood"""
+    mutual_info_weight: float = 1.0
+    """weight of the mutual-information term I(x; z) under p(z|x), added to the ELBO"""
+    mse_weight: float = 1.0
+    """weight of the winner-takes-all velocity MSE"""
+    rnn_dropout: float = 0.25
+    """dropout on the encoders' outputs (keep probability 0.75 in the release)"""
+    mlp_dropout: float = 0.1
+    """dropout in the p(z|x) MLP (keep probability 0.9)"""
+
+
+@dataclasses.dataclass(frozen=True)
+class LSTMFCConfig:
+    """LSTM+FC (Franceschi et al., IROS 2023): stacked LSTM -> SiLU -> FC -> SiLU -> FC to all future
+    positions at once (models/baselines/lstm_fc.py). Defaults are the published sizes."""
+
+    hidden: int = 250
+    n_layers: int = 3
+    fc_per_output: int = 100
+    """the intermediate FC layer has fc_per_output x 3 units (Franceschi: 100 per output dimension)"""
+
+
+@dataclasses.dataclass(frozen=True)
+class TrajTransformerConfig:
+    """Trajectory Transformer (Giuliari et al., ICPR 2020), sized for Traj100k
+    (models/baselines/traj_transformer.py). The original is d_model 512, 6 + 6 layers, 8 heads, d_ff 2048
+    (~44M parameters) for ETH/UCY; here 4 + 4 layers of d_model 128, 8 heads, d_ff 512: 1,853,572
+    parameters (about 6x DTRT's default branch, 298,764), for Traj100k's smooth, near-straight motion."""
+
+    d_model: int = 128
+    n_heads: int = 8
+    d_ff: int = 512
+    n_encoder_layers: int = 4
+    n_decoder_layers: int = 4
+    dropout: float = 0.1
+
 # --------------------------------------------------------------------------------------------------------
 # training
 # --------------------------------------------------------------------------------------------------------
@@ -238,7 +311,18 @@ class DTRTConfig:
 
 @dataclasses.dataclass(frozen=True)
 class TrainConfig:
-    """Optimisation (optax AdamW, warm-up + cosine decay, global-norm clipping) and bookkeeping."""
+    """Optimisation and bookkeeping. The optimiser is one of (``training/state.make_optimizer``):
+
+    - ``adamw_cosine``: AdamW, linear warm-up then cosine decay to 1% of ``lr``, global-norm clip
+      ``clip_norm`` (DTRT; uses warmup_steps, weight_decay, clip_norm);
+    - ``adam_exp``: Adam with ``lr * lr_decay**step`` and element-wise gradient clip ``clip_value``
+      (Robot Trajectron's released optimiser);
+    - ``adam_geometric``: Adam with ``lr`` decayed geometrically per epoch from 1 to ``decay_final`` over
+      the first ``decay_fraction`` of training, then held (Franceschi's LSTM: 1 -> 0.05 over 30 of 50 epochs);
+    - ``auto`` (default): the model's published optimiser (``models/registry.PUBLISHED_OPTIMIZER``:
+      adam_exp for rt, adam_geometric for lstm_fc, adamw_cosine otherwise). ``dtrt train`` and the
+      experiments record the resolved name; ``make_optimizer`` without a model name reads it as adamw_cosine.
+    """
 
     seed: int = 0
     batch_size: int = 256
@@ -246,9 +330,19 @@ class TrainConfig:
     """10 epochs of the default 100k set (6,890 steps) is the shipped checkpoint's recipe: ~25 min on 2 CPU
     cores"""
     lr: float = 1e-3
+    optimizer: str = "auto"
+    """auto | adamw_cosine | adam_exp | adam_geometric (see the class docstring)"""
     warmup_steps: int = 500
     weight_decay: float = 1e-4
     clip_norm: float = 1.0
+    lr_decay: float = 0.9999
+    """adam_exp: per-step learning-rate factor"""
+    clip_value: float = 1.0
+    """adam_exp: element-wise gradient clip"""
+    decay_final: float = 0.05
+    """adam_geometric: final learning-rate factor"""
+    decay_fraction: float = 0.6
+    """adam_geometric: share of the epochs over which the factor falls to decay_final"""
     steps_per_call: int = 50
     """training steps fused into one compiled call (lax.scan): one dispatch per outer step"""
     eval_every: int = 1400

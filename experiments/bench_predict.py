@@ -1,6 +1,9 @@
 """Prediction latency and training throughput of the trajectory models, on whatever backend JAX uses.
 
-    python experiments/bench_predict.py [--models dtrt] [--checkpoint-dir checkpoints]
+    python experiments/bench_predict.py [--models dtrt rt lstm_fc traj_transformer] [--checkpoint-dir DIR]
+
+Training throughput uses each model's published optimiser; for rt the table is followed by the comparison
+with RT's PyTorch code (the issue's measurement on the 2-core CPU).
 
 For each model: one most-likely prediction at batch 1 (jit-compiled, after warm-up; p50/p99 over many
 calls, the result fetched to the host each time, as a control loop would), the same through the
@@ -40,8 +43,17 @@ class Args:
     train_steps: int = 200
 
 
-def _latency(fn, calls: int) -> dict:
-    for _ in range(20):
+RT_PYTORCH_CPU = {
+    "measured": "RT's released PyTorch code, torch 2.13 CPU, 2 threads, 2-core CPU; numbers from issue 5",
+    "train_samples_per_s": (550, 620),
+    "ml_b1_ms": 4.1,
+    "best_of_20_b1_ms": 6.8,
+}
+"""The reference the RT port is compared with (the issue's measurement, not re-measured here)."""
+
+
+def _latency(fn, calls: int, warmup: int = 20) -> dict:
+    for _ in range(warmup):
         jax.block_until_ready(fn())
     t = np.empty(calls)
     for i in range(calls):
@@ -94,12 +106,12 @@ def bench_model(name: str, a: Args) -> dict:
         smp = jax.jit(fns.sample, static_argnums=3)
         key = jax.random.key(0)
         out["best_of_20_b1"] = _latency(lambda: smp(params, h1, key, 20), max(a.calls // 4, 50))
-    lat_b = _latency(lambda: ml(params, hb), 50)
+    lat_b = _latency(lambda: ml(params, hb), 50 if jax.default_backend() != "cpu" else 5, warmup=2)
     out["most_likely_b4096"] = {**lat_b, "windows_per_s": 4096 / (lat_b["mean_ms"] / 1e3)}
 
     # Training throughput at batch 256 on synthetic windows of the right shapes.
     tc = C.TrainConfig(batch_size=256, steps_per_call=50)
-    tx = train.make_optimizer(tc, 10_000)
+    tx = train.make_optimizer(tc, 10_000, model=name)  # the model's published optimiser
     state = train.init_state(params, tx)
     call = train.make_train_call(fns, tx, jax.random.key(1))
     B, n = 256, tc.steps_per_call
@@ -137,6 +149,8 @@ def main(a: Args) -> None:
     }
     for name in a.models:
         report["models"][name] = bench_model(name, a)
+    if "rt" in report["models"]:
+        report["rt_pytorch_reference"] = RT_PYTORCH_CPU
     a.results.mkdir(parents=True, exist_ok=True)
     path = a.results / f"bench_predict_{backend}.json"
     write_text(path, json.dumps(report, indent=2))
@@ -154,6 +168,17 @@ def main(a: Args) -> None:
             f"{r.get('best_of_20_b1', {}).get('p50_ms', float('nan')):12.3f} "
             f"{r['most_likely_b4096']['windows_per_s']:15.0f} {r['train_b256']['steps_per_s']:11.1f} "
             f"{r['train_b256']['samples_per_s']:10.0f}"
+        )
+    if "rt" in report["models"]:
+        r = report["models"]["rt"]
+        ref = RT_PYTORCH_CPU
+        print(
+            f"rt vs its PyTorch code ({ref['measured']}): training {r['train_b256']['samples_per_s']:.0f} vs "
+            f"{ref['train_samples_per_s'][0]}-{ref['train_samples_per_s'][1]} samples/s "
+            f"({r['train_b256']['samples_per_s'] / np.mean(ref['train_samples_per_s']):.2f}x, target >= 5x); "
+            f"ML b1 {r['most_likely_b1']['p50_ms']:.3f} vs {ref['ml_b1_ms']} ms "
+            f"({ref['ml_b1_ms'] / r['most_likely_b1']['p50_ms']:.1f}x lower, target >= 10x); best-of-20 b1 "
+            f"{r['best_of_20_b1']['p50_ms']:.3f} vs {ref['best_of_20_b1_ms']} ms"
         )
     print(f"wrote {path}")
 

@@ -11,7 +11,7 @@ import numpy as np
 from dtrt_jax import config as C
 from dtrt_jax import metrics
 from dtrt_jax.data import traj100k, windows
-from dtrt_jax.models import reference
+from dtrt_jax.models import reference, registry
 
 
 def trajectory_stats(ts: traj100k.TrajectorySet) -> dict:
@@ -144,12 +144,16 @@ def format_data_report(report: dict, title: str = ""):
 # --------------------------------------------------------------------------------------------------------
 
 
-def make_prediction_eval(fns, n_samples: int = 20):
+def make_prediction_eval(fns, n_samples: int = 20, extras: dict | None = None):
     """A jit-compiled ``(params, windows, key) -> per-window errors (m)`` for a model's ModelFns.
 
     Returns ml_ade, ml_fde (B,) from ``most_likely`` and, for probabilistic models, min_ade, min_fde (B,)
-    over ``n_samples`` draws, each minimised independently (Trajectron++ convention).
+    over ``n_samples`` draws, each minimised independently (Trajectron++ convention). ``extras`` maps a
+    label to ``(params, history) -> candidates (B, K, T_fut, 3)`` (``registry.build_extras``; a
+    ``(fn, description)`` pair is accepted too): their min-ADE/min-FDE come back as ``<label>_ade`` and
+    ``<label>_fde``.
     """
+    extra_fns = {k: (v[0] if isinstance(v, tuple) else v) for k, v in (extras or {}).items()}
 
     def errors(params, w, key):
         h = w.history()
@@ -158,6 +162,8 @@ def make_prediction_eval(fns, n_samples: int = 20):
         if fns.sample is not None:
             samples = fns.sample(params, h, key, n_samples)
             out["min_ade"], out["min_fde"] = metrics.best_of_n(samples, w.fut_pos)
+        for label, candidates in extra_fns.items():
+            out[f"{label}_ade"], out[f"{label}_fde"] = metrics.best_of_n(candidates(params, h), w.fut_pos)
         return out
 
     f = jax.jit(errors)
@@ -181,8 +187,7 @@ def prediction_errors(eval_fn, params, w: windows.Windows, key: jax.Array, batch
         )
         for k, v in out.items():
             sums[k] = sums.get(k, 0.0) + float(np.asarray(v, np.float64)[valid].sum())
-    names = {"ml_ade": "ml_ade_mm", "ml_fde": "ml_fde_mm", "min_ade": "min_ade_mm", "min_fde": "min_fde_mm"}
-    return {names[k]: v / n * 1e3 for k, v in sums.items()} | {"n_windows": n}
+    return {f"{k}_mm": v / n * 1e3 for k, v in sums.items()} | {"n_windows": n}
 
 
 def evaluate_checkpoint(
@@ -193,7 +198,8 @@ def evaluate_checkpoint(
     from dtrt_jax.training import predictor
 
     fns, params, meta = predictor.load_params(directory)
-    wcfg = C.from_dict(C.WindowConfig, meta["window_config"])
+    _, model_cfg, wcfg, stats = predictor.build_from_meta(meta)
+    extras = registry.build_extras(meta["model"], model_cfg, stats, wcfg.t_obs, wcfg.t_fut, float(meta["dt"]))
     rate = ts.frequency / wcfg.stride
     if abs(rate - meta["rate_hz"]) > 1e-6:
         raise ValueError(
@@ -202,7 +208,7 @@ def evaluate_checkpoint(
         )
     ds = dataset_from_file(ts, wcfg)
     w = ds.test if split == "test" else ds.val
-    errs = prediction_errors(make_prediction_eval(fns, n_samples), params, w, jax.random.key(0))
+    errs = prediction_errors(make_prediction_eval(fns, n_samples, extras), params, w, jax.random.key(0))
     out = {
         "model": meta["model"],
         "checkpoint": str(directory),
@@ -213,4 +219,9 @@ def evaluate_checkpoint(
     }
     if "min_ade_mm" in errs:
         out[f"best_of_{n_samples}"] = {"ade_mm": errs["min_ade_mm"], "fde_mm": errs["min_fde_mm"]}
+    if extras:
+        out["extra_metrics"] = {
+            label: {"ade_mm": errs[f"{label}_ade_mm"], "fde_mm": errs[f"{label}_fde_mm"], "description": desc}
+            for label, (_, desc) in extras.items()
+        }
     return out
