@@ -128,7 +128,8 @@ class Demo:
     out: Path = Path("results/demo")
     n: int = 3000
     """trajectories in the demo's generated set"""
-    seed: int = 0
+    seed: int = 2026
+    """generator seed (the shipped checkpoints were trained on seed 0)"""
 
     def run(self) -> None:
         from dtrt_jax import demo

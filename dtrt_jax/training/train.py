@@ -125,6 +125,7 @@ def train(
     progress(step, total, record): called after every compiled call.
     """
     out = Path(out_dir)
+    train_cfg = registry.resolve_train_config(name, train_cfg)  # "auto" -> the model's optimiser, recorded
     t_obs, t_fut = ds.cfg.t_obs, ds.cfg.t_fut
     fns = registry.build(name, model_cfg, ds.stats, t_obs, t_fut, ds.dt)
     B = train_cfg.batch_size
