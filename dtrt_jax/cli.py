@@ -307,7 +307,9 @@ class SimRecord:
 
         enable_compilation_cache()
         con = _console()
-        con.print(f"simulating {self.free} free + {self.avoid} avoid episodes of {self.sim.duration} s (compiling first)")
+        con.print(
+            f"simulating {self.free} free + {self.avoid} avoid episodes of {self.sim.duration} s (compiling first)"
+        )
         rec = record.record(
             self.sim,
             self.free,
@@ -353,7 +355,10 @@ class SimPlot:
             clr = rec.episodes["min_clearance"][rec.case == 1]
             written.append(
                 plots.plot_histogram(
-                    100 * clr, self.out / "clearance.png", "minimum arm-obstacle clearance [cm]", "avoid episodes"
+                    100 * clr,
+                    self.out / "clearance.png",
+                    "minimum arm-obstacle clearance [cm]",
+                    "avoid episodes",
                 )
             )
         for p in written:
@@ -444,7 +449,13 @@ class Train:
         )
         info = {"file": str(self.data), "source": ts.source, "n_trajectories": ts.n, "generator": ts.config}
         result = train.train(
-            self.model, model_cfg, train_cfg, ds, self.out, data_info=info, resume=self.resume,
+            self.model,
+            model_cfg,
+            train_cfg,
+            ds,
+            self.out,
+            data_info=info,
+            resume=self.resume,
             progress=_train_progress(),
         )
         best = result.best.get("metrics", {})
@@ -476,8 +487,10 @@ class Evaluate:
         enable_compilation_cache()
         r = evaluate.evaluate_checkpoint(self.checkpoint, traj100k.load(self.data), self.n_samples)
         p = r["protocol"]
-        t = Table(title=f"{r['model']} on {self.data}: {r['n_windows']} test windows, {p['rate_hz']:g} Hz, "
-                        f"{p['t_obs']} -> {p['t_fut']}")
+        t = Table(
+            title=f"{r['model']} on {self.data}: {r['n_windows']} test windows, {p['rate_hz']:g} Hz, "
+            f"{p['t_obs']} -> {p['t_fut']}"
+        )
         for col in ("", "ADE mm", "FDE mm"):
             t.add_column(col, justify="right" if col else "left")
         for name in ("most_likely", f"best_of_{self.n_samples}"):
@@ -532,7 +545,9 @@ class Predict:
         if self.plot is not None:
             from dtrt_jax import plots
 
-            plots.plot_prediction(pos, ml, samples if samples is not None else np.zeros((0, *ml.shape)), self.plot)
+            plots.plot_prediction(
+                pos, ml, samples if samples is not None else np.zeros((0, *ml.shape)), self.plot
+            )
             _console().print(f"wrote {self.plot}")
 
 
@@ -545,7 +560,10 @@ def _train_progress():
     def progress(step: int, total: int, record: dict) -> None:
         if "bar" not in state:
             state["bar"] = Progress(
-                TextColumn("train"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
+                TextColumn("train"),
+                BarColumn(),
+                MofNCompleteColumn(),
+                TimeRemainingColumn(),
                 TextColumn("{task.fields[info]}"),
             )
             state["bar"].start()

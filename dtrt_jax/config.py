@@ -304,6 +304,7 @@ class TrajTransformerConfig:
     n_decoder_layers: int = 4
     dropout: float = 0.1
 
+
 # --------------------------------------------------------------------------------------------------------
 # training
 # --------------------------------------------------------------------------------------------------------
@@ -349,6 +350,7 @@ class TrainConfig:
     """evaluate on the validation windows and checkpoint every this many steps"""
     eval_samples: int = 20
     """N of the best-of-N validation metric"""
+
 
 # --------------------------------------------------------------------------------------------------------
 # sim: MJX UR5 pHRC simulation (DESIGN §7)

@@ -112,7 +112,14 @@ def plot_prediction_grid(w, most_likely: np.ndarray, samples: np.ndarray, path, 
         for s in samples[b] * 1e3:
             ax.plot(np.r_[0, s[:, 0]], np.r_[0, s[:, 1]], color="tab:orange", alpha=0.25, lw=0.8)
         ax.plot(past[b, :, 0], past[b, :, 1], "o-", color="k", ms=3, label="past")
-        ax.plot(np.r_[0, fut[b, :, 0]], np.r_[0, fut[b, :, 1]], "o-", color="tab:green", ms=3, label="ground truth")
+        ax.plot(
+            np.r_[0, fut[b, :, 0]],
+            np.r_[0, fut[b, :, 1]],
+            "o-",
+            color="tab:green",
+            ms=3,
+            label="ground truth",
+        )
         ml = most_likely[b] * 1e3
         ax.plot(np.r_[0, ml[:, 0]], np.r_[0, ml[:, 1]], "s-", color="tab:blue", ms=3, label="most likely")
         ax.set_aspect("equal", adjustable="datalim")

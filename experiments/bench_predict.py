@@ -79,7 +79,7 @@ def bench_model(name: str, a: Args) -> dict:
     if (ck / "meta.json").exists():
         fns, params, meta = predictor.load_params(ck)
         source = str(ck)
-        stats = train.stats_from_json(meta["stats"])
+        stats = windows.stats_from_json(meta["stats"])
         cfg = C.from_dict(registry.config_class(name), meta["model_config"])
         dt = float(meta["dt"])
     else:

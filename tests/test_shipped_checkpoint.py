@@ -10,7 +10,7 @@ import pytest
 
 from dtrt_jax import config as C
 from dtrt_jax import load_predictor
-from dtrt_jax.data import traj100k
+from dtrt_jax.data import traj100k, windows
 from dtrt_jax.models import base, gmm, transformer_cvae
 from dtrt_jax.training import evaluate, predictor
 
@@ -50,7 +50,7 @@ def test_latent_is_used(shipped, fresh):
     _, params, meta = shipped
     _, ds = fresh
     cfg, module = _branch(meta)
-    stats = predictor.stats_from_json(meta["stats"])
+    stats = windows.stats_from_json(meta["stats"])
     w = ds.test
     x = base.standardised_features(w.history(), stats)
     vel_std = np.asarray(stats.in_std)[3:6]
@@ -64,8 +64,12 @@ def test_latent_is_used(shipped, fresh):
         kl = transformer_cvae.kl_diag_gaussians(mu_q, lv_q, mu_p, lv_p)
         means = [
             gmm.heaviest_mean(
-                gmm.from_raw(module.apply(params, mu_p + d * jnp.exp(0.5 * lv_p), x, memory, method=module.decode),
-                             cfg.n_components, 3, cfg.covariance)
+                gmm.from_raw(
+                    module.apply(params, mu_p + d * jnp.exp(0.5 * lv_p), x, memory, method=module.decode),
+                    cfg.n_components,
+                    3,
+                    cfg.covariance,
+                )
             )
             for d in (0.0, 2.0, -2.0)
         ]

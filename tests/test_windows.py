@@ -77,7 +77,7 @@ def test_split_disjoint_and_complete(dataset):
     assert train | val | test == set(range(len(lengths)))
     assert len(test) == round(0.1 * len(lengths)) and len(val) >= 1
     for a, b in zip(
-        windows.split_trajectories(len(lengths), CFG), (ds.train_traj, ds.val_traj, ds.test_traj)
+        windows.split_trajectories(len(lengths), CFG), (ds.train_traj, ds.val_traj, ds.test_traj), strict=True
     ):
         np.testing.assert_array_equal(a, b)
     # The test set does not move when the validation share changes.

@@ -84,6 +84,18 @@ class FeatureStats(NamedTuple):
     abs_std: np.ndarray
 
 
+def stats_to_json(stats: FeatureStats) -> dict:
+    """FeatureStats as plain lists (checkpoints record them in meta.json)."""
+    return {k: np.asarray(v).tolist() for k, v in stats._asdict().items()}
+
+
+def stats_from_json(d: dict) -> FeatureStats:
+    missing = [k for k in FeatureStats._fields if k not in d]
+    if missing:
+        raise ValueError(f"standardisation statistics lack field(s) {missing}")
+    return FeatureStats(**{k: np.asarray(d[k], np.float32) for k in FeatureStats._fields})
+
+
 @dataclasses.dataclass(frozen=True)
 class WindowDataset:
     """Everything a training or evaluation run needs from one data file.

@@ -24,7 +24,6 @@ from dtrt_jax import config as C
 from dtrt_jax.data import windows
 from dtrt_jax.models import registry
 from dtrt_jax.training import checkpoint
-from dtrt_jax.training.train import stats_from_json
 
 
 def build_from_meta(meta: dict):
@@ -32,7 +31,7 @@ def build_from_meta(meta: dict):
     name = meta["model"]
     model_cfg = C.from_dict(registry.config_class(name), meta["model_config"])
     wcfg = C.from_dict(C.WindowConfig, meta["window_config"])
-    stats = stats_from_json(meta["stats"])
+    stats = windows.stats_from_json(meta["stats"])
     fns = registry.build(name, model_cfg, stats, wcfg.t_obs, wcfg.t_fut, float(meta["dt"]))
     return fns, model_cfg, wcfg, stats
 

@@ -39,14 +39,6 @@ class TrainResult:
     steps_per_second: float
 
 
-def _stats_json(stats: windows.FeatureStats) -> dict:
-    return {k: np.asarray(v).tolist() for k, v in stats._asdict().items()}
-
-
-def stats_from_json(d: dict) -> windows.FeatureStats:
-    return windows.FeatureStats(**{k: np.asarray(d[k], np.float32) for k in windows.FeatureStats._fields})
-
-
 def make_meta(
     name: str, model_cfg, train_cfg: C.TrainConfig, ds: windows.WindowDataset, data_info: dict
 ) -> dict:
@@ -56,7 +48,7 @@ def make_meta(
         "model_config": dataclasses.asdict(model_cfg),
         "window_config": dataclasses.asdict(ds.cfg),
         "train_config": dataclasses.asdict(train_cfg),
-        "stats": _stats_json(ds.stats),
+        "stats": windows.stats_to_json(ds.stats),
         "rate_hz": ds.rate_hz,
         "dt": ds.dt,
         "data": data_info,
