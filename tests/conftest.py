@@ -18,3 +18,23 @@ enable_compilation_cache(
 def key(request):
     """A fresh PRNG key per test, derived from the test's name so tests stay independent of order."""
     return jax.random.key(zlib.crc32(request.node.nodeid.encode()))
+
+
+def _x64():
+    prev = jax.config.jax_enable_x64
+    jax.config.update("jax_enable_x64", True)
+    yield
+    jax.config.update("jax_enable_x64", prev)
+
+
+@pytest.fixture
+def x64():
+    """float64 for one test, restored after it (the package's default is float32)."""
+    yield from _x64()
+
+
+@pytest.fixture(scope="module")
+def x64_module():
+    """float64 for a whole test module (``pytestmark = pytest.mark.usefixtures("x64_module")``), restored
+    after it, so every other module keeps the float32 default."""
+    yield from _x64()

@@ -8,7 +8,6 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 import numpy as np
-import pytest
 import scipy.integrate
 import scipy.linalg
 
@@ -16,15 +15,6 @@ from dtrt_jax.config import DCGTConfig
 from dtrt_jax.control import admittance, dcgt
 from dtrt_jax.control.admittance import AdmittanceState, Reference
 from dtrt_jax.control.dcgt import DCGTParams, RefPoint
-
-
-@pytest.fixture
-def x64():
-    prev = jax.config.jax_enable_x64
-    jax.config.update("jax_enable_x64", True)
-    yield
-    jax.config.update("jax_enable_x64", prev)
-
 
 DT = 0.01
 step32 = jax.jit(admittance.make_admittance_step(DCGTConfig(), jnp.float32))

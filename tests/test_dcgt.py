@@ -15,13 +15,7 @@ from dtrt_jax.config import DCGTConfig
 from dtrt_jax.control import dcgt
 from dtrt_jax.control.dcgt import DCGTParams, RefPoint
 
-
-@pytest.fixture(autouse=True, scope="module")
-def x64():
-    prev = jax.config.jax_enable_x64
-    jax.config.update("jax_enable_x64", True)
-    yield
-    jax.config.update("jax_enable_x64", prev)
+pytestmark = pytest.mark.usefixtures("x64_module")
 
 
 gains_fn = jax.jit(dcgt.feedback_gains, static_argnames=("solver", "opts"))

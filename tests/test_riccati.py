@@ -16,14 +16,7 @@ from dtrt_jax.config import DCGTConfig
 from dtrt_jax.control import admittance, riccati
 from dtrt_jax.control.riccati import CareOptions
 
-
-@pytest.fixture(autouse=True, scope="module")
-def x64():
-    """float64 for this module only (restored afterwards); float32 tests cast explicitly."""
-    prev = jax.config.jax_enable_x64
-    jax.config.update("jax_enable_x64", True)
-    yield
-    jax.config.update("jax_enable_x64", prev)
+pytestmark = pytest.mark.usefixtures("x64_module")
 
 
 # Shared compiled entry points: one compile per (shape, dtype, opts) for the whole module.
