@@ -10,13 +10,18 @@ calls, the result fetched to the host each time, as a control loop would), the s
 ``load_predictor`` API (numpy in, numpy out), best-of-20 sampling at batch 1, throughput at batch 4096, and
 training steps/s and samples/s at batch 256. Weights come from the shipped checkpoint when it exists
 (latency does not depend on them), else from a fresh initialisation. Prints a table and writes
-``results/bench_predict_<backend>.json``.
+``results/bench_predict_<backend>[_<tag>].json``.
+
+On a CPU, batch-1 latency depends on where XLA's threads run: a control loop pins its process to one core
+(``taskset -c 0 python experiments/bench_predict.py --tag pinned``), which removes the cross-core hand-offs
+of the default thread pool (measured on the 2-core CPU: DTRT p99 1.2 ms unpinned, 0.5 ms pinned).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
+import os
 import platform
 import time
 from pathlib import Path
@@ -36,6 +41,8 @@ from dtrt_jax.training import predictor, train
 @dataclasses.dataclass(frozen=True)
 class Args:
     models: tuple[str, ...] = ("dtrt",)
+    tag: str = ""
+    """suffix of the JSON name, e.g. "pinned" for a run under `taskset -c 0` (see the module docstring)"""
     checkpoint_dir: Path = Path("checkpoints")
     results: Path = Path("results")
     calls: int = 2000
@@ -144,6 +151,7 @@ def main(a: Args) -> None:
         "backend": backend,
         "device": str(jax.devices()[0]),
         "platform": platform.platform(),
+        "cpu_affinity": sorted(os.sched_getaffinity(0)),
         "jax": jax.__version__,
         "models": {},
     }
@@ -152,7 +160,7 @@ def main(a: Args) -> None:
     if "rt" in report["models"]:
         report["rt_pytorch_reference"] = RT_PYTORCH_CPU
     a.results.mkdir(parents=True, exist_ok=True)
-    path = a.results / f"bench_predict_{backend}.json"
+    path = a.results / f"bench_predict_{backend}{'_' + a.tag if a.tag else ''}.json"
     write_text(path, json.dumps(report, indent=2))
     print(f"backend {backend}: {report['device']}")
     print(
