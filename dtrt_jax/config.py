@@ -519,3 +519,36 @@ class PHRCMetricConfig:
     """samples with |f_h| below this (N) are left out of theta, I_ASST and mu"""
     f_r_min: float = 0.1
     """samples with |f_r| below this (N) are left out of theta, I_ASST and mu"""
+
+
+# --------------------------------------------------------------------------------------------------------
+# pHRC windows, online estimator (issue 7, helper A): data/phrc_windows.py, runtime.py
+# --------------------------------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class PHRCWindowConfig:
+    """Windows of pHRC recordings (DESIGN §4.2; `data/phrc_windows.py`). The paper does not give T_obs/T_fut
+    for its pHRC experiment: 8 observed and 12 future samples at the recording's 100 Hz are our default.
+
+    The split is by episode, separately for the free episodes (robot branch) and the avoid episodes (human
+    branch): test first (depends only on the number of episodes of that case, the fraction and the seed),
+    validation out of the rest, as `data.windows.split_trajectories`."""
+
+    t_obs: int = 8
+    t_fut: int = 12
+    stride: int = 1
+    """subsample the 100 Hz recording by this factor (1: windows at 100 Hz)"""
+    test_fraction: float = 0.2
+    val_fraction: float = 0.1
+    split_seed: int = 0
+
+    def window_config(self) -> WindowConfig:
+        return WindowConfig(
+            t_obs=self.t_obs,
+            t_fut=self.t_fut,
+            stride=self.stride,
+            test_fraction=self.test_fraction,
+            val_fraction=self.val_fraction,
+            split_seed=self.split_seed,
+        )

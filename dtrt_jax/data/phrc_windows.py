@@ -1,0 +1,183 @@
+"""Windows of pHRC recordings for the trainer (DESIGN §4.2): `data.phrc.PHRCRecording` -> `windows.WindowDataset`.
+
+The same structures as the Traj100k protocol (`data/windows.py`), so `training.train.train` and
+`training.evaluate` run unchanged:
+
+- one branch, one case: the robot branch trains on the ``free`` episodes (the robot leads, f_h ≈ noise),
+  the human branch on the ``avoid`` episodes (human-guided obstacle avoidance). ``make_dataset(rec,
+  "robot" | "human", cfg)`` picks the episodes of that case;
+- split by episode (never by window) with ``cfg.split_seed``: test first, validation out of the rest
+  (`windows.split_trajectories`); the returned dataset's ``train_traj``, ``val_traj``, ``test_traj`` are
+  **indices of episodes in the recording** (``rec.episode(i)``), sorted;
+- samples at the recording's rate (100 Hz) subsampled by ``cfg.stride`` (default 1): window = ``t_obs``
+  observed + ``t_fut`` future samples (default 8 + 12 = 80 ms + 120 ms at 100 Hz);
+- features per step, as the models read them (`models/base.standardised_features`): the position relative
+  to the last observed point, causal backward-difference velocity and acceleration of the measured end-
+  effector position x (m, robot base frame), the **absolute position** (standardised with the training
+  windows' ``stats.abs_mean/abs_std``; models read it when ``TransformerCVAEConfig.absolute_position``),
+  and, with ``force=True`` (default for the human branch), the measured human force f_h (N, 3 extra
+  channels in ``past_extra``). The recorded ẋ is not a model input: the online estimator (`runtime.py`)
+  derives the velocity from its position ring buffer exactly as here, so training and use agree;
+- the first sample of an episode is repeated before it (the arm starts at rest), as in `windows.cut_window`.
+
+API (stable; helper B's baselines use it):
+
+    ds = make_dataset(rec, "human", PHRCWindowConfig())     # WindowDataset; ds.test_traj: episode indices
+    tr, va, te = split_episodes(rec, "avoid", cfg)          # the same split without building windows
+    h = episode_histories(rec, i, cfg, force=True)          # windows.History ending at every sample of
+                                                            # episode i: h.past_pos (L, t_obs, 3), ...
+    x = episode_positions(rec, i, cfg)                      # (L, 3) the episode at the model's rate
+
+``episode_histories`` is what the one-step ("κ = 1") test of Table II needs: the history ending at sample t
+(t = 0 .. L-1, earlier samples padded with sample 0), whose target one step ahead is ``x[t + 1]``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from dtrt_jax import config as C
+from dtrt_jax.data import phrc, windows
+
+BRANCH_CASE = {"robot": "free", "human": "avoid"}
+"""which recorded case each DTRT branch trains on"""
+
+
+def _case_code(case: str) -> int:
+    if case not in phrc.CASE_CODES:
+        raise ValueError(f"case must be one of {sorted(phrc.CASE_CODES)}, got {case!r}")
+    return phrc.CASE_CODES[case]
+
+
+def case_episodes(rec: phrc.PHRCRecording, case: str) -> np.ndarray:
+    """Indices (sorted) of the recording's episodes of ``case`` ("free" or "avoid")."""
+    return np.flatnonzero(np.asarray(rec.case) == _case_code(case)).astype(np.int64)
+
+
+def _check(rec: phrc.PHRCRecording, cfg: C.PHRCWindowConfig) -> None:
+    if cfg.stride < 1 or cfg.t_obs < 2 or cfg.t_fut < 1:
+        raise ValueError(f"PHRCWindowConfig needs stride >= 1, t_obs >= 2, t_fut >= 1, got {cfg}")
+    if rec.frequency % cfg.stride:
+        raise ValueError(f"stride {cfg.stride} does not divide the recording's {rec.frequency} Hz")
+
+
+def split_episodes(
+    rec: phrc.PHRCRecording, case: str, cfg: C.PHRCWindowConfig = C.PHRCWindowConfig()
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(train, val, test) episode indices of the recording for ``case``: a by-episode split of the episodes
+    of that case long enough for one window, with ``cfg.split_seed`` (`windows.split_trajectories`)."""
+    _check(rec, cfg)
+    need = windows.min_length(cfg.window_config())
+    eps = case_episodes(rec, case)
+    eps = eps[np.asarray(rec.lengths)[eps] >= need]
+    if len(eps) < 3:
+        raise ValueError(
+            f"the recording has {len(eps)} {case!r} episodes with the {need} samples one window needs; "
+            "a train/validation/test split needs at least 3"
+        )
+    tr, va, te = windows.split_trajectories(len(eps), cfg.window_config())
+    return eps[tr], eps[va], eps[te]
+
+
+def _episode_arrays(rec: phrc.PHRCRecording, i: int) -> tuple[np.ndarray, np.ndarray]:
+    a, n = int(rec.offsets[i]), int(rec.lengths[i])
+    return np.asarray(rec.x[a : a + n], np.float32), np.asarray(rec.f_h[a : a + n], np.float32)
+
+
+def make_dataset(
+    rec: phrc.PHRCRecording,
+    branch: str,
+    cfg: C.PHRCWindowConfig = C.PHRCWindowConfig(),
+    force: bool | None = None,
+) -> windows.WindowDataset:
+    """The windowed data set of one DTRT branch (``"robot"``: free episodes, ``"human"``: avoid episodes).
+
+    ``force`` (default: True for the human branch, False for the robot branch) adds f_h (T, 3) N as the
+    windows' extra channels. Returns a `windows.WindowDataset` (train sequences, fixed val/test windows,
+    standardisation stats incl. absolute positions) whose ``*_traj`` fields are recording episode indices.
+    """
+    if branch not in BRANCH_CASE:
+        raise ValueError(f"branch must be one of {sorted(BRANCH_CASE)}, got {branch!r}")
+    force = branch == "human" if force is None else force
+    tr, va, te = split_episodes(rec, BRANCH_CASE[branch], cfg)
+    order = np.concatenate([tr, va, te])
+    arrays = [_episode_arrays(rec, int(i)) for i in order]
+    pos = [a[0] for a in arrays]
+    extra = [a[1] for a in arrays] if force else None
+    # make_dataset splits the list it is given; hand it the episodes so that its split is ours: build the
+    # dataset from the three groups directly (same code path as the Traj100k data).
+    ds = _dataset_from_groups(pos, extra, (len(tr), len(va), len(te)), rec.frequency, cfg.window_config())
+    return dataclasses.replace(ds, train_traj=tr, val_traj=va, test_traj=te)
+
+
+def _dataset_from_groups(pos, extra, sizes, frequency, wcfg: C.WindowConfig) -> windows.WindowDataset:
+    n_tr, n_va, _ = sizes
+    idx = {
+        "train": np.arange(n_tr),
+        "val": np.arange(n_tr, n_tr + n_va),
+        "test": np.arange(n_tr + n_va, len(pos)),
+    }
+    dt = wcfg.stride / float(frequency)
+    pick = lambda lst, ix: None if lst is None else [lst[i] for i in ix]  # noqa: E731
+    train = windows.subsample(
+        pick(pos, idx["train"]), pick(extra, idx["train"]), wcfg.stride, tuple(range(wcfg.stride))
+    )
+    T = wcfg.t_obs + wcfg.t_fut
+    keep = train.lengths >= T
+    train = windows.Sequences(*(jnp.asarray(np.asarray(x)[keep]) for x in train))
+
+    def fixed(ix):
+        seq = windows.subsample(pick(pos, ix), pick(extra, ix), wcfg.stride, (0,))
+        return windows.test_windows(windows.Sequences(*(jnp.asarray(x) for x in seq)), wcfg, dt)
+
+    return windows.WindowDataset(
+        cfg=wcfg,
+        dt=dt,
+        rate_hz=float(frequency) / wcfg.stride,
+        train=train,
+        val=fixed(idx["val"]),
+        test=fixed(idx["test"]),
+        stats=windows.feature_stats(train, wcfg, dt),
+        train_traj=idx["train"],
+        val_traj=idx["val"],
+        test_traj=idx["test"],
+    )
+
+
+def episode_positions(rec: phrc.PHRCRecording, i: int, cfg: C.PHRCWindowConfig = C.PHRCWindowConfig()):
+    """Episode i's measured positions at the model's rate: (L, 3) m (offset 0 of the stride)."""
+    _check(rec, cfg)
+    return _episode_arrays(rec, i)[0][:: cfg.stride]
+
+
+@jax.jit
+def _histories(pos, extra, dt, t_obs_arange):
+    t_obs = t_obs_arange.shape[0]
+    starts = jnp.arange(pos.shape[0]) - (t_obs - 1)
+    cut = lambda s: windows.cut_window(pos, extra, s, t_obs, 1, dt)  # noqa: E731
+    w = jax.vmap(cut)(starts)
+    return w.history()
+
+
+def episode_histories(
+    rec: phrc.PHRCRecording, i: int, cfg: C.PHRCWindowConfig = C.PHRCWindowConfig(), force: bool = True
+) -> windows.History:
+    """The history ending at every sample of episode i (at the model's rate), for one-step evaluation.
+
+    Returns a `windows.History` with leading axis L (the episode's samples): past_pos/past_vel/past_acc
+    (L, t_obs, 3), origin (L, 3) = x[t], past_extra (L, t_obs, 3 if force else 0). Samples before the
+    episode start repeat sample 0 (the at-rest convention of `windows.cut_window`)."""
+    _check(rec, cfg)
+    pos, f = _episode_arrays(rec, i)
+    pos, f = pos[:: cfg.stride], f[:: cfg.stride]
+    extra = f if force else np.zeros((pos.shape[0], 0), np.float32)
+    dt = cfg.stride / float(rec.frequency)
+    # the last sample's window reads one future sample: pad the end (never part of the history)
+    pos_p = np.concatenate([pos, pos[-1:]], 0)
+    extra_p = np.concatenate([extra, extra[-1:]], 0)
+    h = _histories(jnp.asarray(pos_p), jnp.asarray(extra_p), dt, jnp.arange(cfg.t_obs))
+    return jax.tree.map(lambda a: a[: pos.shape[0]], h)
