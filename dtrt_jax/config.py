@@ -542,6 +542,10 @@ class PHRCWindowConfig:
     test_fraction: float = 0.2
     val_fraction: float = 0.1
     split_seed: int = 0
+    train_repeat: int = 32
+    """each training episode appears this many times among the training sequences, so one epoch draws this
+    many windows (at independent random starts) per episode: the trainer draws one window per sequence per
+    epoch, which suits 90k short trajectories but not ~100 long episodes"""
 
     def window_config(self) -> WindowConfig:
         return WindowConfig(
@@ -552,3 +556,75 @@ class PHRCWindowConfig:
             val_fraction=self.val_fraction,
             split_seed=self.split_seed,
         )
+
+
+# --------------------------------------------------------------------------------------------------------
+# pHRC baselines: Cremer et al. 2020, Ma & Cheng 2024 (reconstructed) (DESIGN §5.3; issue 7, helper B)
+# --------------------------------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class CremerConfig:
+    """Cremer et al. (T-RO 2020) online intent estimator (DESIGN §5.3): RBF network adapted online."""
+
+    n_axes: int = 3
+    beta: float = 1.0
+    """RBF width: sigma_i = exp(-beta |phi - c_i|^2), phi = [x, xd, f_h] in raw SI units"""
+    centre_seed: int = 0
+    """seed of the random +-1 centres and of the U(+-weight_init) initial weights"""
+    alpha: float = 1.0
+    """adaptation rate"""
+    k: float = 0.01
+    """sigma-modification (weight decay) gain, scaled by |s|"""
+    g: float = 1.0
+    """G = g I (V head, intended position/velocity)"""
+    h: float = 0.1
+    """H = h I (U head, human arm gains)"""
+    weight_init: float = 0.01
+    gain_min: float = 0.01
+    gain_max: float = 50.0
+    force_tau: float = 0.06
+    """time constant of the force low-pass, s"""
+    reach: float = 0.25
+    """x_m = x + clip(x_d_hat - x, -reach, reach), m"""
+    law: str = "lewis"
+    """adaptation law: "design" = DESIGN §5.3 as written (the heads' updates scaled by diag(x_hat), diag(P_hat));
+    "lewis" = the same law without those factors (Lewis' NN tuning law with sigma-modification). "design"
+    is unstable in continuous time (the velocity columns grow like exp(|s| t) while s < 0) and diverges to
+    NaN within seconds on guided episodes, so "lewis" is the default (see models/baselines/cremer.py)"""
+
+    def __post_init__(self) -> None:
+        if self.law not in ("design", "lewis"):
+            raise ValueError(f"CremerConfig.law: 'design' or 'lewis', got {self.law!r}")
+        for name in ("n_axes", "beta", "alpha", "force_tau", "reach", "gain_min"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"CremerConfig.{name}: must be > 0, got {getattr(self, name)}")
+        if not self.gain_max > self.gain_min:
+            raise ValueError(f"CremerConfig: gain_max {self.gain_max} must exceed gain_min {self.gain_min}")
+
+
+@dataclasses.dataclass(frozen=True)
+class MaChengConfig:
+    """"Ma & Cheng (reconstructed)" (DESIGN §5.3): MC-dropout Bayesian MLP over a 0.1 s window of
+    [x, xd, f_h] predicting the next-step displacement with a predictive variance, confidence
+    c = exp(-tr Sigma / sigma_c^2), full-time human guidance M xdd + D xd = f_h + c K_r (x_hat_{t+1} - x)."""
+
+    window: int = 10
+    """samples in the input window (0.1 s at 100 Hz)"""
+    hidden: tuple[int, ...] = (128, 128)
+    dropout: float = 0.1
+    """dropout rate, active in training and in the MC samples at prediction time"""
+    n_samples: int = 20
+    """MC-dropout samples per prediction"""
+    min_log_var: float = -12.0
+    """floor of the aleatoric log-variance head (standardised units)"""
+    sigma_c2: float = 0.0
+    """sigma_c^2 in m^2; 0 = calibrated after training (median tr Sigma on validation guided windows / ln 2,
+    so c = 1/2 there) and stored in the checkpoint"""
+    mass: float = 10.0
+    """admittance M, kg (the impedance baseline's)"""
+    damping: float = 100.0
+    """admittance D, N s/m"""
+    k_r: float = 10_000.0
+    """K_r, N/m; D/dt: with x_hat_{t+1} - x = v_hat dt the assistance is D v_hat (the model's predicted
+    velocity, full weight at c = 1)"""

@@ -18,7 +18,10 @@ The same structures as the Traj100k protocol (`data/windows.py`), so `training.t
   and, with ``force=True`` (default for the human branch), the measured human force f_h (N, 3 extra
   channels in ``past_extra``). The recorded ẋ is not a model input: the online estimator (`runtime.py`)
   derives the velocity from its position ring buffer exactly as here, so training and use agree;
-- the first sample of an episode is repeated before it (the arm starts at rest), as in `windows.cut_window`.
+- the first sample of an episode is repeated before it (the arm starts at rest), as in `windows.cut_window`;
+- the trainer draws one window per training sequence per epoch: each training episode is repeated
+  ``cfg.train_repeat`` times among the sequences (``ds.n_train_sequences = repeat x episodes x stride``),
+  so an epoch sees that many windows per episode, at independent random starts.
 
 API (stable; helper B's baselines use it):
 
@@ -59,7 +62,7 @@ def case_episodes(rec: phrc.PHRCRecording, case: str) -> np.ndarray:
 
 
 def _check(rec: phrc.PHRCRecording, cfg: C.PHRCWindowConfig) -> None:
-    if cfg.stride < 1 or cfg.t_obs < 2 or cfg.t_fut < 1:
+    if cfg.stride < 1 or cfg.t_obs < 2 or cfg.t_fut < 1 or cfg.train_repeat < 1:
         raise ValueError(f"PHRCWindowConfig needs stride >= 1, t_obs >= 2, t_fut >= 1, got {cfg}")
     if rec.frequency % cfg.stride:
         raise ValueError(f"stride {cfg.stride} does not divide the recording's {rec.frequency} Hz")
@@ -108,13 +111,17 @@ def make_dataset(
     arrays = [_episode_arrays(rec, int(i)) for i in order]
     pos = [a[0] for a in arrays]
     extra = [a[1] for a in arrays] if force else None
-    # make_dataset splits the list it is given; hand it the episodes so that its split is ours: build the
-    # dataset from the three groups directly (same code path as the Traj100k data).
-    ds = _dataset_from_groups(pos, extra, (len(tr), len(va), len(te)), rec.frequency, cfg.window_config())
+    # windows.make_dataset would split the list again: build the dataset from our three groups with the
+    # same pieces (subsample, test_windows, feature_stats) as the Traj100k data.
+    ds = _dataset_from_groups(
+        pos, extra, (len(tr), len(va), len(te)), rec.frequency, cfg.window_config(), cfg.train_repeat
+    )
     return dataclasses.replace(ds, train_traj=tr, val_traj=va, test_traj=te)
 
 
-def _dataset_from_groups(pos, extra, sizes, frequency, wcfg: C.WindowConfig) -> windows.WindowDataset:
+def _dataset_from_groups(
+    pos, extra, sizes, frequency, wcfg: C.WindowConfig, repeat: int
+) -> windows.WindowDataset:
     n_tr, n_va, _ = sizes
     idx = {
         "train": np.arange(n_tr),
@@ -128,7 +135,8 @@ def _dataset_from_groups(pos, extra, sizes, frequency, wcfg: C.WindowConfig) -> 
     )
     T = wcfg.t_obs + wcfg.t_fut
     keep = train.lengths >= T
-    train = windows.Sequences(*(jnp.asarray(np.asarray(x)[keep]) for x in train))
+    train = windows.Sequences(*(np.asarray(x)[keep] for x in train))
+    train = windows.Sequences(*(jnp.asarray(np.repeat(x, repeat, axis=0)) for x in train))
 
     def fixed(ix):
         seq = windows.subsample(pick(pos, ix), pick(extra, ix), wcfg.stride, (0,))
