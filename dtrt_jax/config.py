@@ -442,6 +442,10 @@ class HumanConfig:
     """saturation of |f_h|, N"""
     over_max_top: float = 0.40
     """obstacles whose top is below this height (m) are passed over, taller ones around"""
+    full_time: bool = False
+    """the human guides along its whole intended path (eq. 13 all the time, ``guiding`` always True), for
+    methods with full-time human guidance (Cremer, Ma & Cheng: the robot has no task of its own); default:
+    only during detours (the robot leads otherwise)"""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -628,3 +632,30 @@ class MaChengConfig:
     k_r: float = 10_000.0
     """K_r, N/m; D/dt: with x_hat_{t+1} - x = v_hat dt the assistance is D v_hat (the model's predicted
     velocity, full weight at c = 1)"""
+
+
+@dataclasses.dataclass(frozen=True)
+class RuntimeConfig:
+    """The online estimator (`runtime.py`): both branches at ``dcgt.predictor_hz`` on a ring buffer of
+    ``dcgt.control_hz`` samples, DCGT gains and the closed-loop admittance step every sample."""
+
+    lookahead: int = 1
+    """ticks past the current one at which the forecasts are evaluated for the reference (DESIGN §6); 1:
+    the command is the position for t + dt"""
+    dcgt: DCGTConfig = DCGTConfig()
+
+
+@dataclasses.dataclass(frozen=True)
+class PHRCTrainConfig:
+    """Training the pHRC estimators (`training/phrc.py`, ``dtrt phrc train``): DTRT's two branches and
+    Franceschi's LSTM+FC on the same windows with the same budget (epochs x steps, batch, defaults)."""
+
+    window: PHRCWindowConfig = PHRCWindowConfig()
+    dtrt: DTRTConfig = DTRTConfig(
+        branch=TransformerCVAEConfig(
+            d_model=32, d_pos=8, d_ff=64, latent_dim=8, absolute_position=True, kl_anneal_steps=500
+        )
+    )
+    """both branches (role set per branch); small for the 2-core CPU and the < 2 ms runtime budget"""
+    lstm_fc: LSTMFCConfig = LSTMFCConfig()
+    train: TrainConfig = TrainConfig(epochs=150, eval_every=300, warmup_steps=100)

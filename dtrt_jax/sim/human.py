@@ -24,7 +24,8 @@ Force (paper eq. 13), applied at the handle while the human is guiding (any w_i 
     f_h = sat(D_h (xd_h - xd) + K_h (x_h - x)).
 
 Outside a detour the human only holds the handle (f_h = 0: the robot leads); ``guiding`` labels the steps
-with a detour in progress. The measured force (sensor + bias + noise) is the rollout's business.
+with a detour in progress. With ``HumanConfig.full_time`` the human guides along the whole intended path
+(for methods where the robot has no task of its own) and ``guiding`` is always True. The measured force (sensor + bias + noise) is the rollout's business.
 
 Pure functions, per episode (vmap for batches); N obstacles per scene, inactive ones masked.
 """
@@ -56,6 +57,8 @@ class HumanParams(NamedTuple):
     pass_margin: jnp.ndarray
     visual_gain: jnp.ndarray
     force_limit: jnp.ndarray
+    full_time: jnp.ndarray = False
+    """() bool: guide along the whole intended path (``HumanConfig.full_time``), not only while detouring"""
 
 
 class DetourPlan(NamedTuple):
@@ -110,7 +113,11 @@ def sample_params(key: jax.Array, cfg: HumanConfig = HumanConfig()) -> HumanPara
             raise ValueError(f"HumanConfig.{n}: range {(lo, hi)} has lo > hi")
     keys = jax.random.split(key, len(ranges))
     vals = [jax.random.uniform(k, (), jnp.float32, lo, hi) for k, (lo, hi) in zip(keys, ranges, strict=True)]
-    return HumanParams(*vals, force_limit=jnp.asarray(cfg.force_limit, jnp.float32))
+    return HumanParams(
+        *vals,
+        force_limit=jnp.asarray(cfg.force_limit, jnp.float32),
+        full_time=jnp.asarray(cfg.full_time, bool),
+    )
 
 
 def plan_detours(
@@ -241,7 +248,7 @@ def step(
     f = params.stiffness * (x_h - x) + params.damping * (xd_h - xd)
     norm = jnp.sqrt(jnp.sum(f * f) + 1e-12)
     f = f * jnp.minimum(1.0, params.force_limit / norm)
-    guiding = jnp.any(w > 1e-4)
+    guiding = jnp.any(w > 1e-4) | params.full_time
     f = jnp.where(guiding, f, 0.0)
 
     lean = jnp.clip(state.lean + dt * lean_rate, 0.0, jnp.maximum(plan.amplitude, 0.0))
