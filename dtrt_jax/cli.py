@@ -602,6 +602,156 @@ def _progress_callback(label: str):
     return progress
 
 
+# --------------------------------------------------------------------------------------------------------
+# dtrt phrc record | train   (issue 7, helper A: pHRC estimators)
+# --------------------------------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class PHRCRecord:
+    """Record simulated pHRC episodes with C MuJoCo physics on the CPU (`sim/cpu.py`: the MJX simulator's
+    controller, human, sensor and IK, ~1000x faster than MJX on a CPU); impedance control by default,
+    or DTRT under DCGT in the loop (--dtrt CHECKPOINT_DIR) for closed-loop recordings."""
+
+    free: int = 100
+    avoid: int = 300
+    seed: int = 0
+    out: Path = Path("data/phrc_impedance.npz")
+    batch: int = 100
+    trim: float = 2.0
+    """cut each episode this many seconds after it first reaches the goal (the robot branch sees it stop)"""
+    dtrt: Path | None = None
+    """record with DTRT under DCGT (the runtime of this checkpoint directory) instead of impedance control"""
+    runtime: C.RuntimeConfig = C.RuntimeConfig()
+    sim: C.SimConfig = C.SimConfig()
+
+    def run(self) -> None:
+        import time
+
+        from dtrt_jax.data import phrc
+        from dtrt_jax.fileio import enable_compilation_cache
+        from dtrt_jax.sim import cpu
+
+        enable_compilation_cache()
+        controller = params = None
+        extra = {}
+        if self.dtrt is not None:
+            from dtrt_jax import runtime
+
+            controller, params = runtime.make_dtrt_controller(str(self.dtrt), self.runtime)
+            extra = {
+                "controller": "dtrt",
+                "checkpoint": str(self.dtrt),
+                "runtime": dataclasses.asdict(self.runtime),
+            }
+        t0 = time.perf_counter()
+        rec = cpu.record(
+            self.sim,
+            self.free,
+            self.avoid,
+            seed=self.seed,
+            batch=self.batch,
+            trim_s=self.trim,
+            controller=controller,
+            params=params,
+            config_extra=extra,
+            progress=_progress_callback("episodes"),
+        )
+        phrc.save(self.out, rec)
+        ok = rec.episodes["goal_reached"] & ~rec.episodes["collided"]
+        av = rec.case == 1
+        _console().print(
+            f"wrote {self.out}: {rec.n_episodes} episodes, {rec.t.shape[0]} samples in {time.perf_counter() - t0:.0f} s; "
+            f"success (goal, no contact): free {ok[~av].mean() if (~av).any() else float('nan'):.1%}, "
+            f"avoid {ok[av].mean() if av.any() else float('nan'):.1%}"
+        )
+
+
+@dataclasses.dataclass(frozen=True)
+class PHRCTrain:
+    """Train DTRT's robot branch (free episodes), human branch (avoid episodes) and Franceschi's LSTM+FC
+    (avoid episodes) on a pHRC recording with the same windows and budget; --ship exports the best
+    parameters to checkpoints/dtrt_phrc/{robot,human} and checkpoints/franceschi_phrc."""
+
+    data: Path = Path("data/phrc_impedance.npz")
+    out: Path = Path("runs/phrc")
+    runs: tuple[str, ...] = ("robot", "human", "franceschi")
+    cfg: Annotated[C.PHRCTrainConfig, tyro.conf.arg(name="")] = C.PHRCTrainConfig()
+    time_limit_min: float | None = None
+    """stop (checkpointed) after this many minutes; rerun to resume"""
+    ship: Path | None = None
+    """export the finished runs' best parameters under this directory (e.g. checkpoints)"""
+    results: Path = Path("results/phrc_train.json")
+
+    def run(self) -> None:
+        import json
+        import platform
+
+        import jax
+
+        from dtrt_jax.data import phrc
+        from dtrt_jax.fileio import enable_compilation_cache, write_text
+        from dtrt_jax.training import phrc as tp
+
+        enable_compilation_cache()
+        rec = phrc.load(self.data)
+        con = _console()
+        last: dict = {}
+
+        def progress(name, step, total, record):
+            if "ml_ade_mm" in record or step >= total or step - last.get(name, -(10**9)) >= 200:
+                last[name] = step
+                val = f" val ML ADE {record['ml_ade_mm']:.3f} mm" if "ml_ade_mm" in record else ""
+                con.print(f"{name}: step {step}/{total} loss {record.get('loss', float('nan')):.3f}{val}")
+
+        res = tp.train_phrc(
+            rec,
+            self.out,
+            self.cfg,
+            runs=self.runs,
+            data_info={"file": str(self.data), "recording_config": rec.config},
+            time_limit_s=None if self.time_limit_min is None else 60 * self.time_limit_min,
+            progress=progress,
+        )
+        for name, r in res.items():
+            t = r.get("test", {})
+            con.print(
+                f"{name}: {r.get('steps')} steps ({'done' if r.get('done') else 'partial'}), "
+                f"{r.get('steps_per_second', float('nan')):.1f} steps/s; test ML ADE/FDE "
+                f"{t.get('ml_ade_mm', float('nan')):.3f}/{t.get('ml_fde_mm', float('nan')):.3f} mm"
+            )
+        if self.ship is not None:
+            done = tuple(n for n, r in res.items() if r.get("done"))
+            for n, d in tp.ship(self.out, self.ship, done).items():
+                con.print(f"shipped {n} -> {d}")
+        report = {
+            "data": str(self.data),
+            "config": dataclasses.asdict(self.cfg),
+            "runs": res,
+            "device": str(jax.devices()[0]),
+            "platform": platform.platform(),
+            "cpu_count": os.cpu_count(),
+        }
+        write_text(self.results, json.dumps(report, indent=2))
+        con.print(f"wrote {self.results}")
+
+
+PHRCCommands = Union[  # noqa: UP007 (tyro needs a runtime Union of Annotated types)
+    Annotated[PHRCRecord, tyro.conf.subcommand("record")],
+    Annotated[PHRCTrain, tyro.conf.subcommand("train")],
+]
+
+
+@dataclasses.dataclass(frozen=True)
+class PHRC:
+    """pHRC intent estimation: record simulated episodes on the CPU, train DTRT's branches and LSTM+FC."""
+
+    cmd: tyro.conf.OmitSubcommandPrefixes[PHRCCommands]
+
+    def run(self) -> None:
+        self.cmd.run()
+
+
 Commands = Union[  # noqa: UP007 (tyro needs a runtime Union of Annotated types)
     Annotated[Demo, tyro.conf.subcommand("demo")],
     Annotated[Data, tyro.conf.subcommand("data")],
@@ -610,6 +760,7 @@ Commands = Union[  # noqa: UP007 (tyro needs a runtime Union of Annotated types)
     Annotated[Evaluate, tyro.conf.subcommand("evaluate")],
     Annotated[Predict, tyro.conf.subcommand("predict")],
     Annotated[Sim, tyro.conf.subcommand("sim")],
+    Annotated[PHRC, tyro.conf.subcommand("phrc")],
 ]
 
 

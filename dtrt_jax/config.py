@@ -658,4 +658,4 @@ class PHRCTrainConfig:
     )
     """both branches (role set per branch); small for the 2-core CPU and the < 2 ms runtime budget"""
     lstm_fc: LSTMFCConfig = LSTMFCConfig()
-    train: TrainConfig = TrainConfig(epochs=150, eval_every=300, warmup_steps=100)
+    train: TrainConfig = TrainConfig(epochs=100, eval_every=300, warmup_steps=100)

@@ -132,3 +132,10 @@ def phrc_summary(f_r, f_h, xd, dt: float, guided=None, f_h_min: float = 1.0, f_r
     mu, _ = assistance_percentage(f_r, f_h, guided, f_h_min, f_r_min)
     w, w_pos = human_work(f_h, xd, dt)
     return {"theta_deg": theta, "i_asst": i_asst, "mu_pct": mu, "w": w, "w_pos": w_pos, "n_valid": n}
+
+
+def one_step_errors(pred: jnp.ndarray, x: jnp.ndarray) -> tuple[jnp.ndarray, jnp.ndarray]:
+    """e_avg, e_max of one episode (DESIGN §8, Table II), m: row t of ``pred`` (T, 3) predicts x[t + 1] of
+    ``x`` (T, 3); the errors ‖pred[t] − x[t + 1]‖ over t = 0 .. T − 2 are averaged and maximised."""
+    e = _norm(jnp.asarray(pred)[:-1] - jnp.asarray(x)[1:])
+    return e.mean(), e.max()

@@ -1,0 +1,122 @@
+"""Training the pHRC estimators on recordings (issue 7): DTRT's robot branch on the free episodes, its human
+branch on the avoid episodes, and Franceschi et al.'s LSTM+FC (registry ``lstm_fc``) on the avoid episodes --
+the same windows (`data/phrc_windows.py`), the same trainer (`training/train.py`), the same budget (epochs,
+batch size, steps; each model with its published optimiser, no per-model tuning).
+
+    results = train_phrc(rec, "runs/phrc", C.PHRCTrainConfig(), data_info={"file": ...})
+    ship(results, "checkpoints")        # -> checkpoints/dtrt_phrc/{robot,human}, checkpoints/franceschi_phrc
+
+Each run is resumable (``train.train``'s exact resume); test errors (ML ADE/FDE in mm on the held-out
+episodes' non-overlapping windows) are computed from the best-validation parameters.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import jax
+
+from dtrt_jax import config as C
+from dtrt_jax.data import phrc, phrc_windows
+from dtrt_jax.training import checkpoint, evaluate, predictor, train
+
+RUNS = ("robot", "human", "franceschi")
+"""run name -> (model, branch data): robot = DTRT robot branch (free), human = DTRT human branch (avoid),
+franceschi = LSTM+FC on the avoid windows"""
+SHIP_DIRS = {"robot": "dtrt_phrc/robot", "human": "dtrt_phrc/human", "franceschi": "franceschi_phrc"}
+
+
+def run_spec(name: str, cfg: C.PHRCTrainConfig) -> tuple[str, object, str]:
+    """(registry model name, model config, branch of the data) of run ``name``."""
+    if name == "robot":
+        return "dtrt", dataclasses.replace(cfg.dtrt, role="robot"), "robot"
+    if name == "human":
+        return "dtrt", dataclasses.replace(cfg.dtrt, role="human"), "human"
+    if name == "franceschi":
+        return "lstm_fc", cfg.lstm_fc, "human"
+    raise ValueError(f"unknown pHRC run {name!r}; known: {RUNS}")
+
+
+def test_errors(directory: str | Path, ds) -> dict:
+    """ML (and best-of-20 for DTRT) ADE/FDE in mm of a checkpoint on ``ds.test``."""
+    fns, params, _ = predictor.load_params(directory)
+    errs = evaluate.prediction_errors(
+        evaluate.make_prediction_eval(fns, 20), params, ds.test, jax.random.key(0)
+    )
+    return errs
+
+
+def train_phrc(
+    rec: phrc.PHRCRecording,
+    out_dir: str | Path,
+    cfg: C.PHRCTrainConfig = C.PHRCTrainConfig(),
+    runs: tuple[str, ...] = RUNS,
+    data_info: dict | None = None,
+    time_limit_s: float | None = None,
+    progress: Callable[[str, int, int, dict], None] | None = None,
+) -> dict:
+    """Train ``runs`` into ``out_dir/<run>``; returns per run: steps, done, seconds, steps/s, test errors
+    (when done), the data split (episode indices) and the number of windows."""
+    out = Path(out_dir)
+    t_start = time.perf_counter()
+    datasets: dict[str, object] = {}
+    results = {}
+    for name in runs:
+        model, model_cfg, branch = run_spec(name, cfg)
+        if branch not in datasets:
+            datasets[branch] = phrc_windows.make_dataset(rec, branch, cfg.window)
+        ds = datasets[branch]
+        left = None if time_limit_s is None else time_limit_s - (time.perf_counter() - t_start)
+        if left is not None and left < 10:
+            results[name] = {"done": False, "skipped": "time limit"}
+            continue
+        info = {
+            **(data_info or {}),
+            "branch": branch,
+            "case": phrc_windows.BRANCH_CASE[branch],
+            "train_episodes": ds.train_traj.tolist(),
+            "val_episodes": ds.val_traj.tolist(),
+            "test_episodes": ds.test_traj.tolist(),
+        }
+        r = train.train(
+            model,
+            model_cfg,
+            cfg.train,
+            ds,
+            out / name,
+            data_info=info,
+            time_limit_s=left,
+            progress=None if progress is None else (lambda s, t, rec_, n=name: progress(n, s, t, rec_)),
+        )
+        meta = checkpoint.read_meta(out / name)
+        done = r.steps >= meta["total_steps"]
+        res = {
+            "model": model,
+            "steps": r.steps,
+            "total_steps": meta["total_steps"],
+            "done": done,
+            "seconds_this_call": r.seconds,
+            "steps_per_second": r.steps_per_second,
+            "n_params": meta["n_params"],
+            "n_train_sequences": ds.n_train_sequences,
+            "n_val_windows": ds.val.n,
+            "n_test_windows": ds.test.n,
+            "test_episodes": ds.test_traj.tolist(),
+        }
+        if "best" in meta:
+            res["best_val"] = meta["best"]["metrics"]
+            res["test"] = test_errors(out / name, ds)
+        results[name] = res
+    return results
+
+
+def ship(out_dir: str | Path, dest: str | Path = "checkpoints", runs: tuple[str, ...] = RUNS) -> dict:
+    """Export each run's best parameters (no optimiser state) to ``dest`` (`checkpoint.export_best`)."""
+    shipped = {}
+    for name in runs:
+        src = Path(out_dir) / name
+        shipped[name] = str(checkpoint.export_best(src, Path(dest) / SHIP_DIRS[name]))
+    return shipped

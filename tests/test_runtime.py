@@ -1,0 +1,161 @@
+"""Online estimator (runtime.py) against a Python-loop reference: ring buffer, 50 Hz schedule, references
+from the forecasts, and κ / f_r / the commanded point from control.dcgt + control.admittance directly."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from dtrt_jax import config as C
+from dtrt_jax import runtime
+from dtrt_jax.control import admittance, dcgt
+from dtrt_jax.data import windows
+from dtrt_jax.models import dtrt
+from dtrt_jax.training import predictor
+
+T_OBS, T_FUT, DT = 4, 5, 0.01
+BRANCH = C.TransformerCVAEConfig(
+    d_model=16,
+    d_pos=4,
+    d_ff=16,
+    n_heads=2,
+    n_past_layers=1,
+    n_future_layers=1,
+    n_decoder_layers=1,
+    latent_dim=4,
+    absolute_position=True,
+)
+
+
+def _stats(n_extra):
+    return windows.FeatureStats(
+        np.zeros(9 + n_extra, np.float32),
+        np.r_[np.full(3, 0.01), np.full(3, 0.1), np.ones(3), np.full(n_extra, 5.0)].astype(np.float32),
+        np.full(3, 0.01, np.float32),
+        np.array([0.45, 0.0, 0.25], np.float32),
+        np.full(3, 0.2, np.float32),
+    )
+
+
+def _branch(role, n_extra, seed):
+    fns = dtrt.make_model(
+        dataclasses.replace(C.DTRTConfig(), branch=BRANCH, role=role), _stats(n_extra), T_OBS, T_FUT, DT
+    )
+    params = fns.init(jax.random.key(seed), predictor.dummy_history(T_OBS, n_extra))
+    return runtime.Branch(fns.most_likely, T_OBS, T_FUT, 100.0, n_extra), params, fns
+
+
+@pytest.fixture(scope="module")
+def setup():
+    br, pr, fr = _branch("robot", 0, 0)
+    bh, ph, fh = _branch("human", 3, 1)
+    cfg = C.RuntimeConfig(lookahead=1)
+    rt = runtime.make_runtime(br, bh, cfg)
+    params = runtime.RuntimeParams(pr, ph, dcgt.DCGTParams.from_config(cfg.dcgt))
+    return rt, params, (fr, pr), (fh, ph), cfg
+
+
+def _signal(n):
+    t = np.arange(n) * DT
+    x = np.stack([0.45 + 0.02 * np.sin(3 * t), -0.4 + 0.1 * t, 0.25 + 0.01 * t**2], 1).astype(np.float32)
+    xd = np.gradient(x, DT, axis=0).astype(np.float32)
+    f = np.stack([8 * np.sin(2 * t), 3 * np.cos(t), np.where(t > 0.05, 12.0, 0.0)], 1).astype(np.float32)
+    return x, xd, f
+
+
+def _reference_loop(rt, params, robot, human, cfg, x, xd, f):
+    """Plain Python/numpy: list buffer, forecast at even samples, central differences, admittance step."""
+    H = T_OBS + 2
+    ml_r, ml_h = jax.jit(robot[0].most_likely), jax.jit(human[0].most_likely)
+    alloc = jax.jit(dcgt.role_allocation)
+    adm = jax.jit(lambda p, m, fh, r: admittance.admittance_step(p, m, fh, r, dt=DT))
+    samples, outs = [], []
+    model = admittance.initial_state(jnp.asarray(x[0]))
+    fc_r = fc_h = prev = None
+    age = 0
+    for k in range(x.shape[0]):
+        samples.append(np.concatenate([x[k], xd[k], f[k]]))
+        buf = np.stack(([samples[0]] * H + samples)[-H:])
+        if k % 2 == 0:
+            p = buf[:, :3].astype(np.float64)
+            v = np.diff(p, axis=0) / DT
+            a = np.diff(v, axis=0) / DT
+            o = p[-1]
+            hist = windows.History(
+                jnp.asarray((p[2:] - o)[None], jnp.float32),
+                jnp.asarray(v[1:][None], jnp.float32),
+                jnp.asarray(a[None], jnp.float32),
+                jnp.asarray(o[None], jnp.float32),
+                jnp.asarray(buf[2:, 6:9][None]),
+            )
+            hist_r = hist._replace(past_extra=hist.past_extra[..., :0])
+            fc_r = np.asarray(ml_r(robot[1], hist_r))[0] + o
+            fc_h = np.asarray(ml_h(human[1], hist))[0] + o
+            prev = p[-2:]
+            age = 0
+        else:
+            age += 1
+        tau = min(age + cfg.lookahead, T_FUT - 1)
+
+        def point(fc, prev=prev, tau=tau):
+            P = np.concatenate([prev, fc])
+            i = tau + 1
+            return dcgt.RefPoint(
+                jnp.asarray(P[i], jnp.float32),
+                jnp.asarray((P[i + 1] - P[i - 1]) / (2 * DT), jnp.float32),
+                jnp.asarray((P[i + 1] - 2 * P[i] + P[i - 1]) / DT**2, jnp.float32),
+            )
+
+        ref = admittance.Reference(point(fc_h), point(fc_r))
+        out = alloc(params.dcgt, jnp.asarray(f[k]), model.x, model.xd, ref.human, ref.robot)
+        model, f_r, info = adm(params.dcgt, model, jnp.asarray(f[k]), ref)
+        outs.append((fc_r, fc_h, float(out.kappa), np.asarray(out.f_r), np.asarray(f_r), np.asarray(model.x)))
+    return outs
+
+
+def test_step_matches_python_loop(setup):
+    rt, params, robot, human, cfg = setup
+    x, xd, f = _signal(9)
+    step = jax.jit(rt.step)
+    state = rt.init(x[0])
+    ref = _reference_loop(rt, params, robot, human, cfg, x, xd, f)
+    for k in range(x.shape[0]):
+        state, out = step(params, state, x[k], xd[k], f[k])
+        fc_r, fc_h, kappa, f_r_dcgt, f_r, x_cmd = ref[k]
+        assert bool(out.predicted) == (k % 2 == 0)
+        np.testing.assert_allclose(out.y_r, fc_r, atol=2e-5)
+        np.testing.assert_allclose(out.y_h, fc_h, atol=2e-5)
+        np.testing.assert_allclose(out.kappa, kappa, rtol=1e-6)
+        np.testing.assert_allclose(out.f_r, f_r_dcgt, rtol=2e-3, atol=2e-3)
+        np.testing.assert_allclose(out.f_r, f_r, rtol=2e-3, atol=2e-3)
+        np.testing.assert_allclose(out.x_cmd, x_cmd, atol=1e-5)
+    # the ring buffer holds the last t_obs + 2 samples, oldest first
+    np.testing.assert_allclose(state.buf[:, :3], x[-(T_OBS + 2) :])
+    np.testing.assert_allclose(state.buf[:, 6:], f[-(T_OBS + 2) :])
+
+
+def test_forecast_held_between_predictions_and_kappa_formula(setup):
+    rt, params, *_ = setup
+    x, xd, f = _signal(4)
+    step = jax.jit(rt.step)
+    s = rt.init(x[0])
+    s, o0 = step(params, s, x[0], xd[0], f[0])
+    s, o1 = step(params, s, x[1], xd[1], f[1])
+    np.testing.assert_array_equal(o0.y_r, o1.y_r)  # odd call: no new forecast
+    s, o2 = step(params, s, x[2], xd[2], f[2])
+    assert not np.allclose(o2.y_r, o1.y_r)
+    # κ = ½ + (κ_max − ½) tanh(α‖f‖/2) with the smooth norm (DESIGN §6)
+    c = C.DCGTConfig()
+    nrm = np.sqrt(np.sum(f[2].astype(np.float64) ** 2) + c.norm_eps**2) - c.norm_eps
+    np.testing.assert_allclose(o2.kappa, 0.5 + (c.kappa_max - 0.5) * np.tanh(c.alpha * nrm / 2), rtol=1e-6)
+    np.testing.assert_allclose(o2.kappa + o2.one_minus_kappa, 1.0, rtol=1e-6)
+
+
+def test_rejects_branches_at_another_rate(setup):
+    _, _, (fr, _), _, _ = setup
+    b = runtime.Branch(fr.most_likely, T_OBS, T_FUT, 50.0, 0)
+    h = runtime.Branch(fr.most_likely, T_OBS, T_FUT, 100.0, 3)
+    with pytest.raises(ValueError, match="50 Hz"):
+        runtime.make_runtime(b, h)
