@@ -97,9 +97,12 @@ def avoid_split(rec: phrc.PHRCRecording, cfg: C.PHRCWindowConfig = C.PHRCWindowC
 
 @dataclasses.dataclass(frozen=True)
 class MaChengTrainConfig:
-    """Adam with a cosine decay, fixed budget; the epoch with the lowest validation NLL is kept."""
+    """AdamW with a cosine decay and a fixed budget of ``steps`` gradient steps of ``batch_size`` windows
+    (rounded up to whole epochs over the training windows); the epoch with the lowest validation NLL is kept.
+    Default budget = DTRT's pHRC branches (`PHRCTrainConfig`: 150 epochs x 32 windows x 216 training
+    episodes / 256 = 27 steps per epoch -> 4,050 steps of 256 windows)."""
 
-    epochs: int = 30
+    steps: int = 4050
     batch_size: int = 256
     lr: float = 1e-3
     weight_decay: float = 1e-4
@@ -126,7 +129,8 @@ def train_ma_cheng(
     n = w_tr.shape[0]
     bs = min(tcfg.batch_size, n)
     steps_per_epoch = max(1, n // bs)
-    sched = optax.cosine_decay_schedule(tcfg.lr, tcfg.epochs * steps_per_epoch)
+    epochs = max(1, -(-tcfg.steps // steps_per_epoch))
+    sched = optax.cosine_decay_schedule(tcfg.lr, epochs * steps_per_epoch)
     opt = optax.adamw(sched, weight_decay=tcfg.weight_decay)
     opt_state = opt.init(params)
     w_tr_j, d_tr_j = jnp.asarray(w_tr), jnp.asarray(d_tr)
@@ -162,7 +166,7 @@ def train_ma_cheng(
     k_val = jax.random.key(tcfg.seed + 1)
     best = (np.inf, params, -1)
     log = []
-    for ep in range(tcfg.epochs):
+    for ep in range(epochs):
         params, opt_state, tr_loss = epoch_fn(params, opt_state, jax.random.fold_in(k_train, ep))
         nll, err, _ = val_fn(params, k_val)
         row = {
@@ -185,6 +189,8 @@ def train_ma_cheng(
         "train": dataclasses.asdict(tcfg),
         "sigma_c2": sigma_c2,
         "best_epoch": best[2],
+        "epochs": epochs,
+        "steps": epochs * steps_per_epoch,
         "val_e_avg_mm": 1e3 * float(err),
         "n_train_windows": int(n),
         "n_val_windows": int(w_va.shape[0]),

@@ -26,7 +26,7 @@ Law (``CremerConfig.law``): "design" is the law above, as DESIGN §5.3 writes it
 continuous time: for the velocity columns of V the update is dẋ̂_d/dt = −α g ‖σ‖² (s ⊙ ẋ̂_d) − …, i.e.
 ẋ̂_d grows like exp(α g ‖σ‖² |s| t) while s < 0, and s is large because the gains are clipped at 50 N/m
 (a human arm in our simulator: 400-1000 N/m), so e_a = f̄/K̂_h ≥ f̄/50 m. On a synthetic guided episode it
-reaches NaN within 3 s (tests/test_phrc_baselines.py shows it). "lewis" (the default) drops the diag(x̂),
+reaches NaN within 3 s (tests/test_phrc_baselines.py::test_design_law_diverges_where_lewis_law_stays_bounded). "lewis" (the default) drops the diag(x̂),
 diag(P̂) factors — Lewis' NN tuning law with σ-modification, W ← W − αΔt(Fσ[sᵀ,sᵀ] + k‖s‖FW), which the
 neuroadaptive controller builds on — bounded for bounded s. Both are the same function, selected by the
 traced ``scaled`` ∈ {0, 1}. The force low-pass is

@@ -1,0 +1,330 @@
+"""pHRC baselines: Cremer's estimator (exact filtered error, adaptation law, clipping), Ma & Cheng's confidence,
+MC-dropout variance and admittance law, the baseline controllers, and the pHRC-metrics aggregation.
+
+References are independent: closed forms, fine-step integration in float64 numpy, hand-written numpy loops,
+scipy.stats. Shapes are tiny; compiled functions are module-level and shared.
+"""
+
+import importlib.util
+import sys
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scipy import stats as sps
+
+from dtrt_jax import config as C
+from dtrt_jax.models.baselines import cremer, ma_cheng
+from dtrt_jax.sim import baseline_controllers as bc
+from dtrt_jax.sim.interface import Observation, Task
+
+DT = 0.01
+
+
+def _load_experiment():
+    path = Path(__file__).resolve().parents[1] / "experiments" / "phrc_metrics.py"
+    spec = importlib.util.spec_from_file_location("phrc_metrics_experiment", path)
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = mod
+    spec.loader.exec_module(mod)
+    return mod
+
+
+# --------------------------------------------------------------------------------------------------------
+# Cremer
+# --------------------------------------------------------------------------------------------------------
+
+
+def test_filtered_error_exact_vs_closed_form_and_fine_euler():
+    rng = np.random.default_rng(0)
+    k = rng.uniform(0.01, 50.0, 6)
+    d = rng.uniform(0.01, 50.0, 6)
+    f = rng.uniform(-30.0, 30.0, 6)
+    e0 = rng.uniform(-1.0, 1.0, 6)
+    # r = dt K / D spans 2e-6 .. 50: far beyond explicit Euler's limit of 2
+    k[0], d[0] = 0.01, 50.0
+    k[1], d[1] = 50.0, 0.01
+    step = jax.jit(cremer.filtered_error_step, static_argnums=4)
+    e = jnp.asarray(e0, jnp.float32)
+    for _ in range(5):
+        e = step(e, jnp.asarray(f, jnp.float32), jnp.asarray(k, jnp.float32), jnp.asarray(d, jnp.float32), DT)
+    t = 5 * DT
+    closed = f / k + (e0 - f / k) * np.exp(-k * t / d)
+    np.testing.assert_allclose(np.asarray(e), closed, rtol=2e-5, atol=1e-6)
+    # fine-step explicit Euler (stable at dt/1e5) on the axes where r is moderate
+    n = 100_000
+    ee = e0.copy()
+    for _ in range(n):
+        ee = ee + (DT * 5 / n) * (f - k * ee) / d
+    ok = DT * k / d < 5
+    np.testing.assert_allclose(np.asarray(e)[ok], ee[ok], rtol=1e-3, atol=1e-5)
+
+
+def _numpy_cremer_step(p, U, V, e_a, f_lp, started, x, xd, f, dt, scaled):
+    n = 3
+    a_lp = 1.0 - np.exp(-dt / p["tau"])
+    f_lp = f_lp + a_lp * (f - f_lp) if started else f.copy()
+    phi = np.concatenate([x, xd, f_lp])
+    sig = np.array([np.exp(-p["beta"] * np.sum((phi - c) ** 2)) for c in p["centres"]] + [1.0])
+    P = V.T @ sig
+    g = np.clip(U.T @ sig, p["gmin"], p["gmax"])
+    s = (P[:n] - x) - e_a
+    ss = np.concatenate([s, s])
+    H = p["h"] * np.eye(sig.size)
+    G = p["g"] * np.eye(sig.size)
+    du = (
+        H @ np.outer(sig, ss) @ (np.diag(g) if scaled else np.eye(2 * n)) + p["k"] * np.linalg.norm(s) * H @ U
+    )
+    dv = (
+        G @ np.outer(sig, ss) @ (np.diag(P) if scaled else np.eye(2 * n)) + p["k"] * np.linalg.norm(s) * G @ V
+    )
+    U2 = U - p["alpha"] * dt * du
+    V2 = V - p["alpha"] * dt * dv
+    r = dt * g[:n] / g[n:]
+    e2 = f_lp / g[:n] + (e_a - f_lp / g[:n]) * np.exp(-r)
+    x_m = x + np.clip(P[:n] - x, -p["reach"], p["reach"])
+    return U2, V2, e2, f_lp, P, g, x_m
+
+
+@pytest.mark.parametrize("law", ["design", "lewis"])
+def test_cremer_adaptation_matches_numpy_loop(law):
+    cfg = C.CremerConfig(law=law)
+    params = cremer.make_params(cfg)
+    st = cremer.init_state(params, cfg)
+    # make the bias row large so the gains start clipped at both ends
+    U = np.asarray(st.U, np.float64).copy()
+    U[-1, :3] = [80.0, 20.0, -5.0]  # K: above the max, inside, below the min
+    U[-1, 3:] = [3.0, 60.0, 0.001]
+    st = st._replace(U=jnp.asarray(U, jnp.float32))
+    p = {
+        "centres": np.asarray(params.centres, np.float64),
+        "beta": cfg.beta, "alpha": cfg.alpha, "k": cfg.k, "g": cfg.g, "h": cfg.h,
+        "gmin": cfg.gain_min, "gmax": cfg.gain_max, "tau": cfg.force_tau, "reach": cfg.reach,
+    }  # fmt: skip
+    rng = np.random.default_rng(1)
+    Un, Vn = U.copy(), np.asarray(st.V, np.float64).copy()
+    e_a, f_lp, started = np.zeros(3), np.zeros(3), False
+    step = jax.jit(cremer.step, static_argnums=5)
+    for _ in range(6):
+        x = rng.uniform(-0.5, 0.5, 3)
+        xd = rng.uniform(-0.2, 0.2, 3)
+        f = rng.uniform(-2.0, 2.0, 3)
+        st, out = step(params, st, *(jnp.asarray(a, jnp.float32) for a in (x, xd, f)), DT)
+        Un, Vn, e_a, f_lp, P, g, x_m = _numpy_cremer_step(
+            p, Un, Vn, e_a, f_lp, started, x, xd, f, DT, law == "design"
+        )
+        started = True
+        np.testing.assert_allclose(np.asarray(out.k_h), g[:3], rtol=1e-5)
+        np.testing.assert_allclose(np.asarray(out.d_h), g[3:], rtol=1e-5)
+        np.testing.assert_allclose(np.asarray(out.x_d), P[:3], rtol=1e-4, atol=1e-6)
+        np.testing.assert_allclose(np.asarray(out.x_m), x_m, rtol=1e-4, atol=1e-6)
+        np.testing.assert_allclose(np.asarray(st.U), Un, rtol=1e-4, atol=1e-6)
+        np.testing.assert_allclose(np.asarray(st.V), Vn, rtol=1e-4, atol=1e-6)
+        np.testing.assert_allclose(np.asarray(st.e_a), e_a, rtol=1e-4, atol=1e-6)
+        np.testing.assert_allclose(np.asarray(st.f_lp), f_lp, rtol=1e-5, atol=1e-6)
+    # clipping: the first step's gains were exactly the clip bounds where the bias row exceeded them
+    assert np.asarray(out.k_h).max() <= cfg.gain_max and np.asarray(out.d_h).min() >= cfg.gain_min
+
+
+def test_cremer_reach_clip_and_next_position():
+    cfg = C.CremerConfig()
+    params = cremer.make_params(cfg)
+    st = cremer.init_state(params, cfg)
+    V = np.zeros(np.shape(st.V), np.float32)
+    V[-1, :3] = [2.0, -2.0, 0.1]  # x_d far away on two axes (bias row: σ = 1)
+    V[-1, 3:] = [0.5, 0.0, -0.5]
+    st = st._replace(V=jnp.asarray(V))
+    x = jnp.zeros(3)
+    _, out = cremer.step(params, st, x, x, x, DT)
+    np.testing.assert_allclose(np.asarray(out.x_m), [0.25, -0.25, 0.1], atol=1e-6)
+    np.testing.assert_allclose(np.asarray(cremer.next_position(out, DT)), [2.005, -2.0, 0.095], atol=1e-6)
+
+
+# --------------------------------------------------------------------------------------------------------
+# Ma & Cheng (reconstructed)
+# --------------------------------------------------------------------------------------------------------
+
+MC_CFG = C.MaChengConfig(hidden=(16,), n_samples=5)
+MC = ma_cheng.make(MC_CFG)
+MC_PARAMS = MC.init(jax.random.key(0), ma_cheng.n_features(MC_CFG))
+MC_STATS = ma_cheng.MaChengStats(
+    jnp.zeros(ma_cheng.n_features(MC_CFG)),
+    jnp.ones(ma_cheng.n_features(MC_CFG)),
+    jnp.zeros(3),
+    jnp.full(3, 1e-3),
+)
+
+
+def test_confidence_formula():
+    tr = np.array([0.0, 1e-9, 5e-9, 1e-7])
+    np.testing.assert_allclose(
+        np.asarray(ma_cheng.confidence(jnp.asarray(tr), 5e-9)), np.exp(-tr / 5e-9), rtol=1e-6
+    )
+
+
+def test_mc_prediction_is_the_law_of_total_variance():
+    win = jax.random.normal(jax.random.key(3), (MC_CFG.window, 9))
+    key = jax.random.key(4)
+    mean, var = MC.predict(MC_PARAMS, MC_STATS, win, key)
+    keys = jax.random.split(key, MC_CFG.n_samples)
+    outs = np.stack([np.asarray(MC.raw(MC_PARAMS, MC_STATS, win, k)) for k in keys])  # (n, 6)
+    mu, v = outs[:, :3], np.exp(np.maximum(outs[:, 3:], MC_CFG.min_log_var))
+    s = np.asarray(MC_STATS.out_std)
+    np.testing.assert_allclose(np.asarray(mean), mu.mean(0) * s, rtol=1e-4, atol=1e-9)
+    np.testing.assert_allclose(np.asarray(var), (v.mean(0) + mu.var(0)) * s**2, rtol=1e-4, atol=1e-14)
+    # dropout really samples: the dropout masks differ between keys
+    assert np.ptp(mu, axis=0).max() > 0
+
+
+def test_window_features_layout():
+    win = np.arange(MC_CFG.window * 9, dtype=np.float32).reshape(MC_CFG.window, 9)
+    f = np.asarray(ma_cheng.window_features(jnp.asarray(win)))
+    rel = win.copy()
+    rel[:, :3] -= win[-1, :3]
+    np.testing.assert_allclose(f, np.concatenate([rel.ravel(), win[-1, :3]]))
+
+
+def _rk4_assist(m, d, k, x, v, f, xh, dt, n=20_000):
+    def acc(x, v):
+        return (f + k * (xh - x) - d * v) / m
+
+    h = dt / n
+    for _ in range(n):
+        k1x, k1v = v, acc(x, v)
+        k2x, k2v = v + 0.5 * h * k1v, acc(x + 0.5 * h * k1x, v + 0.5 * h * k1v)
+        k3x, k3v = v + 0.5 * h * k2v, acc(x + 0.5 * h * k2x, v + 0.5 * h * k2v)
+        k4x, k4v = v + h * k3v, acc(x + h * k3x, v + h * k3v)
+        x = x + h / 6 * (k1x + 2 * k2x + 2 * k3x + k4x)
+        v = v + h / 6 * (k1v + 2 * k2v + 2 * k3v + k4v)
+    return x, v
+
+
+def test_assist_admittance_law_vs_rk4():
+    # the step runs in float32 (control.impedance discretises in float32); the reference in float64
+    x = np.array([0.4, -0.3, 0.25])
+    v = np.array([0.05, 0.1, -0.02])
+    f = np.array([3.0, -5.0, 10.0])
+    xh = x + np.array([1e-3, 2e-3, -1e-3])
+    for c in (1.0, 0.3):
+        k_r = 1e4
+        x1, v1, f_r = bc.assist_step(10.0, 100.0, k_r, *map(jnp.asarray, (x, v, f, xh)), c, DT)
+        xr, vr = _rk4_assist(10.0, 100.0, c * k_r, x, v, f, xh, DT)
+        np.testing.assert_allclose(np.asarray(x1), xr, rtol=0, atol=1e-7)
+        np.testing.assert_allclose(np.asarray(v1), vr, rtol=0, atol=2e-5)
+        np.testing.assert_allclose(np.asarray(f_r), c * k_r * (xh - x), rtol=1e-4)
+
+
+# --------------------------------------------------------------------------------------------------------
+# controllers, driven without physics (a kinematic arm that follows the command exactly)
+# --------------------------------------------------------------------------------------------------------
+
+TASK = Task(jnp.array([0.45, -0.4, 0.25]), jnp.array([0.45, 0.4, 0.25]), jnp.asarray(8.0))
+
+
+def _drive(ctrl, params, n=60):
+    """Run ``ctrl`` for n ticks on an arm that reaches each command, pushed by a constant 5 N along +y."""
+
+    def obs_of(t, x, xd):
+        z6 = jnp.zeros(6)
+        return Observation(t, x, xd, jnp.array([0.0, 5.0, 0.0]), z6, z6)
+
+    obs0 = obs_of(jnp.asarray(0.0), TASK.start, jnp.zeros(3))
+    st = ctrl.init(params, TASK, obs0)
+
+    def body(carry, k):
+        st, x, xd = carry
+        obs = obs_of(k * DT, x, xd)
+        st, cmd = ctrl.step(params, st, obs)
+        return (st, cmd.x_cmd, (cmd.x_cmd - x) / DT), cmd
+
+    _, cmds = jax.lax.scan(body, (st, TASK.start, jnp.zeros(3)), jnp.arange(n, dtype=jnp.float32))
+    return cmds
+
+
+def test_controllers_run_and_assist_along_the_push():
+    from dtrt_jax.control import impedance
+    from dtrt_jax.control.dcgt import DCGTParams
+
+    cp = cremer.make_params()
+    st0 = cremer.init_state(cp)
+
+    def est_step(p, st, obs):
+        st, out = cremer.step(p, st, obs.x, obs.xd, obs.f_h, DT)
+        return st, out.x_m, cremer.next_position(out, DT)
+
+    c_ctrl = bc.intent_reference_controller(DT, lambda p, o: st0, est_step)
+    c_cmd = jax.tree.map(
+        np.asarray, jax.jit(lambda p: _drive(c_ctrl, p))((cp, impedance.params_from_config()))
+    )
+
+    m_ctrl = bc.bayes_assist_controller(DT, lambda p, w, k: MC.predict(p, MC_STATS, w, k), MC_CFG.window)
+    mp = bc.BayesAssistParams(MC_PARAMS, *(jnp.asarray(v) for v in (10.0, 100.0, 1e4, 1e-6)), jnp.asarray(0))
+    m_cmd = jax.tree.map(np.asarray, jax.jit(lambda p: _drive(m_ctrl, p))(mp))
+
+    def cv_forecast(p, buf):
+        v = (buf[-1, :3] - buf[-2, :3]) / DT
+        return buf[-1, :3] + DT * jnp.arange(1, 13, dtype=jnp.float32)[:, None] * v
+
+    f_ctrl = bc.forecast_dcgt_controller(DT, cv_forecast, 10, 12)
+    f_cmd = jax.tree.map(np.asarray, jax.jit(lambda p: _drive(f_ctrl, p))(((), DCGTParams.from_config())))
+    for cmd in (c_cmd, m_cmd, f_cmd):
+        for leaf in jax.tree.leaves(cmd):
+            assert np.isfinite(leaf).all()
+        # pushed along +y, every method moves the arm along +y
+        assert cmd.x_cmd[-1, 1] > TASK.start[1] + 1e-3
+    assert m_cmd.aux[1].shape == (60,) and ((m_cmd.aux[1] > 0) & (m_cmd.aux[1] <= 1)).all()
+    assert f_cmd.aux.shape == (60, 12, 3) and (f_cmd.kappa > 0.5).all()
+
+
+# --------------------------------------------------------------------------------------------------------
+# phrc_metrics aggregation
+# --------------------------------------------------------------------------------------------------------
+
+
+def test_mean_ci_matches_scipy():
+    exp = _load_experiment()
+    v = np.random.default_rng(5).normal(3.0, 2.0, 40)
+    v[[3, 7]] = np.nan
+    r = exp.mean_ci(v)
+    w = v[np.isfinite(v)]
+    lo, hi = sps.t.interval(0.95, w.size - 1, loc=w.mean(), scale=sps.sem(w))
+    assert r["n"] == 38
+    np.testing.assert_allclose(r["mean"], w.mean(), rtol=1e-12)
+    np.testing.assert_allclose([r["mean"] - r["ci"], r["mean"] + r["ci"]], [lo, hi], rtol=1e-10)
+    assert exp.mean_ci(np.array([np.nan]))["n"] == 0
+
+
+def _guided_episode(T=300):
+    """A human (K_h 600 N/m, D_h 35 N s/m, eq. 13) pulling an impedance-controlled point over a 10 cm bump."""
+    t = np.arange(T) * DT
+    tau = np.clip(t / 3.0, 0, 1)
+    p = np.array([0.45, -0.4, 0.25]) + (tau**3 * (10 - 15 * tau + 6 * tau**2))[:, None] * np.array(
+        [0, 0.8, 0]
+    )
+    xdes = p + 0.1 * np.exp(-(((t - 1.5) / 0.4) ** 2))[:, None] * np.array([0, 0, 1.0])
+    vdes = np.gradient(xdes, DT, axis=0)
+    X, V, F = (np.zeros((T, 3)) for _ in range(3))
+    x, v = p[0].copy(), np.zeros(3)
+    for i in range(T):
+        f = 600 * (xdes[i] - x) + 35 * (vdes[i] - v)
+        X[i], V[i], F[i] = x, v, f
+        for _ in range(10):
+            v = v + (f - 100 * v - 200 * (x - p[i])) / 10 * DT / 10
+            x = x + v * DT / 10
+    return (jnp.asarray(a, jnp.float32) for a in (X, V, F))
+
+
+def test_design_law_diverges_where_lewis_law_stays_bounded():
+    """Why CremerConfig.law defaults to "lewis" (models/baselines/cremer.py docstring)."""
+    x, xd, f = _guided_episode()
+    run = jax.jit(cremer.run_episode, static_argnums=5)
+    finals = {}
+    for law in ("design", "lewis"):
+        cfg = C.CremerConfig(law=law)
+        p = cremer.make_params(cfg)
+        _, out = run(p, cremer.init_state(p, cfg), x, xd, f, DT)
+        finals[law] = np.asarray(out.x_d)
+    assert not np.isfinite(finals["design"]).all() or np.abs(finals["design"]).max() > 1e6
+    assert np.isfinite(finals["lewis"]).all() and np.abs(finals["lewis"]).max() < 1e3
