@@ -164,7 +164,7 @@ def _pred_series(name: str, aux) -> np.ndarray:
     return np.zeros((np.asarray(aux).shape[0] if np.ndim(aux) else 0, 0, 3))
 
 
-def run_method(name: str, args, out: Path, log=print) -> list[Path]:
+def run_method(name: str, args, out: Path, log=print, t_start: float | None = None) -> list[Path]:
     method = M.make_method(name, seed=args.seed, **_dirs(args))
     sim_cfg = M.sim_config(name, C.SimConfig(duration=args.duration, record_series=True))
     dt = 1.0 / sim_cfg.control_hz
@@ -176,6 +176,9 @@ def run_method(name: str, args, out: Path, log=print) -> list[Path]:
         paths.append(path)
         if path.exists():
             continue
+        if args.deadline_s is not None and time.perf_counter() - (t_start or 0.0) > args.deadline_s:
+            log(f"{name}: deadline reached before episode {start}; re-run to resume")
+            break
         if runner is None:
             runner = _make_runner(sim_cfg, method, args.backend)
         stop = min(start + args.chunk, args.n)
@@ -388,6 +391,10 @@ def main(argv=None) -> dict:
     ap.add_argument("--franceschi-dir", default="checkpoints/franceschi_phrc")
     ap.add_argument("--dtrt-dir", default="checkpoints/dtrt_phrc")
     ap.add_argument("--aggregate-only", action="store_true")
+    ap.add_argument(
+        "--deadline-s", type=float, default=None,
+        help="start no new chunk after this many seconds (a re-run resumes from the chunks on disk)",
+    )  # fmt: skip
     ap.add_argument("--cache", default=None, help="JAX compilation cache dir")
     args = ap.parse_args(argv)
     if args.n < 1 or args.chunk < 1:
@@ -402,6 +409,7 @@ def main(argv=None) -> dict:
     enable_compilation_cache(args.cache)
     out = args.out
     skipped = {}
+    t_start = time.perf_counter()
     if not args.aggregate_only:
         for name in args.methods:
             ok, why = M.available(name, **_dirs(args))
@@ -409,7 +417,7 @@ def main(argv=None) -> dict:
                 skipped[name] = why
                 print(f"skipping {name}: {why}")
                 continue
-            run_method(name, args, out)
+            run_method(name, args, out, t_start=t_start)
     results = {}
     for name in args.methods:
         per = load_chunks(out, name, args.seed)
