@@ -328,3 +328,89 @@ def test_design_law_diverges_where_lewis_law_stays_bounded():
         finals[law] = np.asarray(out.x_d)
     assert not np.isfinite(finals["design"]).all() or np.abs(finals["design"]).max() > 1e6
     assert np.isfinite(finals["lewis"]).all() and np.abs(finals["lewis"]).max() < 1e3
+
+
+@pytest.mark.slow
+def test_baseline_controllers_run_a_tiny_sim_episode():
+    """Each baseline controller closes the loop in the MJX simulator for a 0.2 s avoid episode (full-time
+    human for Cremer and Ma & Cheng, as `methods.sim_config` sets it): finite series, the command followed."""
+    import dataclasses
+
+    from dtrt_jax.control import impedance
+    from dtrt_jax.control.dcgt import DCGTParams
+    from dtrt_jax.sim import rollout, scene
+
+    cfg = C.SimConfig(duration=0.2)
+    full = dataclasses.replace(cfg, human=dataclasses.replace(cfg.human, full_time=True))
+    cp = cremer.make_params()
+    st0 = cremer.init_state(cp)
+
+    def est_step(p, st, obs):
+        st, out = cremer.step(p, st, obs.x, obs.xd, obs.f_h, DT)
+        return st, out.x_m, cremer.next_position(out, DT)
+
+    def cv_forecast(p, buf):
+        v = (buf[-1, :3] - buf[-2, :3]) / DT
+        return buf[-1, :3] + DT * jnp.arange(1, 13, dtype=jnp.float32)[:, None] * v
+
+    mp = bc.BayesAssistParams(MC_PARAMS, *(jnp.asarray(v) for v in (10.0, 100.0, 1e4, 1e-6)), jnp.asarray(0))
+    cases = [
+        (
+            full,
+            bc.intent_reference_controller(DT, lambda p, o: st0, est_step),
+            (cp, impedance.params_from_config()),
+        ),
+        (
+            full,
+            bc.bayes_assist_controller(DT, lambda p, w, k: MC.predict(p, MC_STATS, w, k), MC_CFG.window),
+            mp,
+        ),
+        (cfg, bc.forecast_dcgt_controller(DT, cv_forecast, 10, 12), ((), DCGTParams.from_config())),
+    ]
+    for sim_cfg, ctrl, params in cases:
+        sim = rollout.make_simulator(sim_cfg, ctrl)
+        ep = jax.jit(sim.rollout, static_argnums=(2, 3))(jax.random.key(3), params, scene.CASE_AVOID, True)
+        s = jax.tree.map(np.asarray, ep.series)
+        for leaf in jax.tree.leaves(s):
+            if np.issubdtype(leaf.dtype, np.floating):
+                assert np.isfinite(leaf).all()
+        assert s.guiding.all() == sim_cfg.human.full_time
+        # the inner loop tracks the command (x_cmd(t) is the target for t + dt)
+        assert np.abs(s.x[1:] - s.x_cmd[:-1]).max() < 0.02
+
+
+def test_episode_metrics_masks_and_units():
+    """θ, I_ASST, μ over the guided samples above the force thresholds, W from the outcome, NaN where
+    undefined; vs a numpy loop."""
+    from types import SimpleNamespace
+
+    exp = _load_experiment()
+    rng = np.random.default_rng(6)
+    B, T = 3, 50
+    f_h = rng.normal(0, 3, (B, T, 3))
+    f_r = rng.normal(0, 3, (B, T, 3))
+    f_r[:, :5] = 0.0  # below the f_r threshold
+    guiding = rng.uniform(size=(B, T)) < 0.6
+    guiding[2] = False  # no guided sample: θ undefined
+    series = SimpleNamespace(f_h=f_h, f_r=f_r, xd=rng.normal(0, 0.1, (B, T, 3)), guiding=guiding)
+    outcome = SimpleNamespace(
+        human_work=np.array([1.0, 2.0, 3.0]), human_work_pos=np.array([1.5, 2.5, 3.5]),
+        n_collisions=np.array([0, 2, 0]), collided=np.array([False, True, False]),
+        success=np.array([True, False, False]), goal_reached=np.array([True, True, False]),
+        time_to_goal=np.array([6.0, 7.0, 1e6]), min_clearance=np.array([0.05, -0.01, 1e3]),
+        guided_time=np.array([1.0, 1.0, 0.0]),
+    )  # fmt: skip
+    m = exp.episode_metrics(SimpleNamespace(series=series, outcome=outcome), DT)
+    for b in range(2):
+        valid = guiding[b] & (np.linalg.norm(f_h[b], axis=-1) > 1.0) & (np.linalg.norm(f_r[b], axis=-1) > 0.1)
+        dot = np.sum(f_r[b] * f_h[b], -1)[valid]
+        nh, nr = np.linalg.norm(f_h[b], axis=-1)[valid], np.linalg.norm(f_r[b], axis=-1)[valid]
+        np.testing.assert_allclose(
+            m["theta_deg"][b], np.degrees(np.arccos(dot / (nh * nr))).mean(), rtol=1e-4
+        )
+        np.testing.assert_allclose(m["i_asst"][b], (dot / nh).mean(), rtol=1e-4)
+        np.testing.assert_allclose(m["mu_pct"][b], 100 * (dot > 0).mean(), rtol=1e-5)
+    assert np.isnan(m["theta_deg"][2]) and np.isnan(m["time_to_goal"][2]) and np.isnan(m["min_clearance"][2])
+    np.testing.assert_allclose(m["w"], [1.0, 2.0, 3.0])
+    agg = exp.aggregate(m)
+    assert agg["theta_deg"]["n"] == 2 and agg["success"]["mean"] == pytest.approx(100 / 3)
