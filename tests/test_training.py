@@ -3,6 +3,7 @@
 import dataclasses
 import json
 import shutil
+from pathlib import Path
 
 import jax
 import numpy as np
@@ -14,6 +15,7 @@ from dtrt_jax.data import traj100k
 from dtrt_jax.training import checkpoint, evaluate, predictor, train
 from tests.test_dtrt_model import TINY
 
+SHIPPED = Path(__file__).resolve().parents[1] / "checkpoints" / "dtrt_traj100k"
 TC = C.TrainConfig(batch_size=32, epochs=2, steps_per_call=4, eval_every=8, warmup_steps=4, eval_samples=4)
 
 
@@ -238,3 +240,20 @@ def test_cli_train_evaluate_predict(data, trained, tmp_path, capsys):
         ]
     )
     assert checkpoint.read_meta(tmp_path / "cli_run")["model_config"]["branch"]["d_model"] == 16
+
+
+def test_checkpoint_written_on_another_platform_restores(tmp_path):
+    """A checkpoint saved on one platform loads on another: orbax stores each leaf's sharding ("cpu:0" for the
+    shipped, CPU-trained checkpoint); restoring without naming the current placement failed with "topology
+    mismatch" on an H100. Rewriting the stored device to "cuda:0" reproduces that situation on the CPU."""
+    out = tmp_path / "ck"
+    shutil.copytree(SHIPPED, out)
+    meta = json.loads((out / "meta.json").read_text())
+    stored = out / meta["best"]["dir"] / "_sharding"
+    text = stored.read_text()
+    assert "cpu:0" in text
+    stored.write_text(text.replace("cpu:0", "cuda:0"))
+    _, want, _ = predictor.load_params(SHIPPED)
+    _, got, _ = predictor.load_params(out)
+    for a, b in zip(jax.tree.leaves(want), jax.tree.leaves(got), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))

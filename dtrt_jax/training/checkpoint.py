@@ -47,10 +47,22 @@ def _save_tree(path: Path, tree: Any) -> None:
     ckptr.close()
 
 
+def _abstract_leaf(x: Any) -> jax.ShapeDtypeStruct:
+    """Shape, dtype and placement a leaf is restored to: the target's own sharding when it is a jax.Array,
+    else the default device. Naming the placement matters: without it orbax re-creates the sharding stored
+    at save time, and a checkpoint written on a CPU then fails on a GPU ("topology mismatch")."""
+    if isinstance(x, jax.Array):
+        return jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=x.sharding)
+    x = np.asarray(x)
+    return jax.ShapeDtypeStruct(
+        x.shape, x.dtype, sharding=jax.sharding.SingleDeviceSharding(jax.devices()[0])
+    )
+
+
 def _restore_tree(path: Path, target: Any) -> Any:
     if not path.exists():
         raise CheckpointError(f"{path}: checkpoint entry is missing (meta.json points at it)")
-    abstract = jax.tree.map(lambda x: jax.ShapeDtypeStruct(np.shape(x), np.asarray(x).dtype), target)
+    abstract = jax.tree.map(_abstract_leaf, target)
     ckptr = _checkpointer()
     try:
         return ckptr.restore(path.absolute(), abstract)

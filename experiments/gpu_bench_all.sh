@@ -1,0 +1,17 @@
+#!/usr/bin/env bash
+# One GPU device call (< 10 min) for the benchmarks of the control, model and simulation issues:
+# simulator acceptance + simulation throughput (sim_gpu_run.sh), the batched CARE solver, prediction latency.
+# Carry .whl (../shared/tools/device-wheels.sh: MuJoCo/MJX) and .whl_train (tyro, rich and their deps).
+# Everything lands in $OUT; copy the JSON into results/ afterwards.
+set -uo pipefail
+T0=$(date +%s)
+OUT=${OUT:-/tmp/out}
+mkdir -p "$OUT"
+python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --target /tmp/site .whl_train/*.whl || exit 1
+export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1
+N_ACCEPT=${N_ACCEPT:-1024} SIZES=${SIZES:-1024 4096} BUDGET=${SIM_BUDGET:-330} bash experiments/sim_gpu_run.sh
+echo "== bench_care at $(( $(date +%s) - T0 )) s"
+python3 experiments/bench_care.py --out "$OUT/bench_care_gpu.json" --max-seconds "${CARE_S:-100}" 2>&1 | tail -40
+echo "== bench_predict at $(( $(date +%s) - T0 )) s"
+python3 experiments/bench_predict.py --models dtrt rt lstm_fc traj_transformer --calls 1000 --results "$OUT" 2>&1 | tail -40
+echo "total $(( $(date +%s) - T0 )) s"
