@@ -4,6 +4,13 @@ donated), periodic validation, orbax checkpoints of the last state and the best 
 Determinism: the batches of epoch e are a pure function of ``(data key, e)`` and the key of step s is
 ``fold_in(key, s)``; call boundaries depend only on the global step. So a run resumed from its last
 checkpoint computes exactly what the uninterrupted run computes.
+
+Data parallelism (``dtrt_jax.parallel``): the run takes a 1-D mesh (default: every device JAX sees). Each
+batch (B, ...) is split over the mesh's devices, parameters and optimiser state are replicated, and XLA turns
+the batch mean of the loss into per-device partial means plus an all-reduce of the gradients. On one device
+the mesh is trivial and the program is the single-device one. The numbers do not depend on the device count
+beyond the order of floating-point sums (random draws are sharding-independent), so a run may resume on a
+different number of devices. B must be a multiple of the device count.
 """
 
 from __future__ import annotations
@@ -20,6 +27,7 @@ import numpy as np
 import optax
 
 from dtrt_jax import config as C
+from dtrt_jax import parallel
 from dtrt_jax.data import windows
 from dtrt_jax.models import registry
 from dtrt_jax.training import checkpoint, evaluate
@@ -76,9 +84,16 @@ def run_keys(seed: int) -> dict[str, jax.Array]:
     return {"init": k_init, "step": k_step, "data": k_data, "eval": k_eval}
 
 
-def make_train_call(fns, tx: optax.GradientTransformation, step_key: jax.Array):
+def make_train_call(fns, tx: optax.GradientTransformation, step_key: jax.Array, mesh=None):
     """``call(state, batches) -> (state, metrics)``: a ``lax.scan`` of optimiser steps over the leading
-    axis of ``batches`` (step s uses ``fold_in(step_key, s)``); jit-compiled with the state donated."""
+    axis of ``batches`` (n, B, ...) (step s uses ``fold_in(step_key, s)``); jit-compiled with the state
+    donated.
+
+    mesh: a ``parallel.make_mesh`` mesh: batches are expected split on axis 1 (B) over it
+    (``parallel.shard_batch(batches, mesh, axis=1)``), the state replicated (``parallel.replicate``), and the
+    new state and the per-step metrics (n,) come back replicated. None: plain jit, no sharding constraints
+    (the arrays' own placement decides).
+    """
     base_key = step_key
 
     def one(state: TrainState, batch):
@@ -92,7 +107,29 @@ def make_train_call(fns, tx: optax.GradientTransformation, step_key: jax.Array):
     def call(state, batches):
         return jax.lax.scan(one, state, batches)
 
-    return jax.jit(call, donate_argnums=0)
+    if mesh is None:
+        return jax.jit(call, donate_argnums=0)
+    rep = parallel.replicated(mesh)
+    return jax.jit(
+        call,
+        donate_argnums=0,
+        in_shardings=(rep, parallel.batch_sharding(mesh, 1)),
+        out_shardings=(rep, rep),
+    )
+
+
+def sharded_eval(eval_fn, mesh):
+    """``eval_fn(params, windows, key)`` with the windows split over ``mesh`` whenever their count divides
+    the devices (else run as given): the per-window errors are independent, so only their placement
+    changes."""
+
+    def f(params, w, key):
+        if w.n % mesh.size == 0:
+            w = parallel.shard_batch(w, mesh)
+        return eval_fn(params, w, key)
+
+    f.n_samples = getattr(eval_fn, "n_samples", None)  # type: ignore[attr-defined]
+    return f
 
 
 def train(
@@ -107,6 +144,7 @@ def train(
     stop_after: int | None = None,
     time_limit_s: float | None = None,
     progress: Callable[[int, int, dict], None] | None = None,
+    mesh=None,
 ) -> TrainResult:
     """Train model ``name`` on ``ds`` into ``out_dir`` (checkpoints, meta.json, log.jsonl).
 
@@ -115,12 +153,17 @@ def train(
     time_limit_s: likewise, stop (with a checkpoint) at the first call boundary after this many seconds;
     a later call with the same arguments resumes (chunked runs on a time-limited machine).
     progress(step, total, record): called after every compiled call.
+    mesh: the devices to train on, data-parallel (``parallel.make_mesh(n)``); None = every device JAX sees.
+    ``train_cfg.batch_size`` must be a multiple of its size. The device count is recorded in meta.json
+    ("devices") but is not part of the configuration a resume checks.
     """
     out = Path(out_dir)
     train_cfg = registry.resolve_train_config(name, train_cfg)  # "auto" -> the model's optimiser, recorded
     t_obs, t_fut = ds.cfg.t_obs, ds.cfg.t_fut
     fns = registry.build(name, model_cfg, ds.stats, t_obs, t_fut, ds.dt)
     B = train_cfg.batch_size
+    mesh = parallel.make_mesh() if mesh is None else mesh
+    parallel.check_divisible(B, mesh, "TrainConfig.batch_size")
     spe = ds.n_train_sequences // B
     if spe < 1:
         raise ValueError(f"batch size {B} exceeds the {ds.n_train_sequences} training sequences")
@@ -130,8 +173,9 @@ def train(
     data_key = keys["data"]
 
     example = jax.tree.map(lambda x: x[:2], windows.epoch_windows(ds.train, data_key, 0, ds.cfg, ds.dt))
-    state = init_state(fns.init(keys["init"], example), tx)
+    state = parallel.replicate(init_state(fns.init(keys["init"], example), tx), mesh)
     meta = make_meta(name, model_cfg, train_cfg, ds, data_info or {})
+    meta["devices"] = parallel.describe(mesh)
     meta["n_params"] = int(sum(np.size(x) for x in jax.tree.leaves(state.params)))
     meta["steps_per_epoch"] = spe
     meta["total_steps"] = total
@@ -141,6 +185,7 @@ def train(
         _check_resumable(old, meta, out)
         if "last" in old:
             state, old = checkpoint.restore_state(out, state)
+            state = parallel.replicate(state, mesh)
         meta = {**meta, **{k: old[k] for k in ("last", "best") if k in old}}
     else:
         out.mkdir(parents=True, exist_ok=True)
@@ -151,10 +196,20 @@ def train(
                 stale.unlink()
         checkpoint.write_meta(out, meta)
 
-    train_call = make_train_call(fns, tx, keys["step"])
-    eval_fn = evaluate.make_prediction_eval(fns, train_cfg.eval_samples)
+    train_call = make_train_call(fns, tx, keys["step"], mesh)
+    eval_fn = sharded_eval(evaluate.make_prediction_eval(fns, train_cfg.eval_samples), mesh)
     eval_key = keys["eval"]
-    epoch_batches = jax.jit(windows.epoch_batches, static_argnums=(3, 4, 5))
+    # the epoch's windows are cut on every device from the replicated sequences and come out split on the
+    # batch axis, so no batch crosses devices; chunks keep that split
+    batches_sharding = parallel.batch_sharding(mesh, 1)
+    train_seq = parallel.replicate(ds.train, mesh)
+    data_key_rep = parallel.replicate(data_key, mesh)
+    epoch_batches = jax.jit(windows.epoch_batches, static_argnums=(3, 4, 5), out_shardings=batches_sharding)
+    take = jax.jit(
+        lambda b, j, n: jax.tree.map(lambda x: jax.lax.dynamic_slice_in_dim(x, j, n), b),
+        static_argnums=2,
+        out_shardings=batches_sharding,
+    )
     best_ade = meta.get("best", {}).get("metrics", {}).get("ml_ade_mm", np.inf)
     step = int(state.step)
     end = total if stop_after is None else min(total, stop_after)
@@ -176,10 +231,10 @@ def train(
     while step < end:
         epoch, j = divmod(step, spe)
         if epoch != cached_epoch:
-            batches = epoch_batches(ds.train, data_key, epoch, ds.cfg, ds.dt, B)
+            batches = epoch_batches(train_seq, data_key_rep, epoch, ds.cfg, ds.dt, B)
             cached_epoch = epoch
         n = min(train_cfg.steps_per_call, spe - j)
-        chunk = jax.tree.map(lambda x, j=j, n=n: jax.lax.dynamic_slice_in_dim(x, j, n), batches)
+        chunk = take(batches, j, n)
         state, metrics = train_call(state, chunk)
         metrics = jax.device_get(metrics)
         loss = np.asarray(metrics["loss"])
