@@ -99,10 +99,10 @@ def avoid_split(rec: phrc.PHRCRecording, cfg: C.PHRCWindowConfig = C.PHRCWindowC
 class MaChengTrainConfig:
     """AdamW with a cosine decay and a fixed budget of ``steps`` gradient steps of ``batch_size`` windows
     (rounded up to whole epochs over the training windows); the epoch with the lowest validation NLL is kept.
-    Default budget = DTRT's pHRC branches (`PHRCTrainConfig`: 150 epochs x 32 windows x 216 training
-    episodes / 256 = 27 steps per epoch -> 4,050 steps of 256 windows)."""
+    Default budget = DTRT's human branch (`PHRCTrainConfig`: 100 epochs x 32 windows x 216 training
+    episodes / 256 = 27 steps per epoch -> 2,700 steps of 256 windows)."""
 
-    steps: int = 4050
+    steps: int = 2700
     batch_size: int = 256
     lr: float = 1e-3
     weight_decay: float = 1e-4
