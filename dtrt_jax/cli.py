@@ -609,14 +609,24 @@ def _progress_callback(label: str):
 
 @dataclasses.dataclass(frozen=True)
 class PHRCRecord:
-    """Record simulated pHRC episodes with C MuJoCo physics on the CPU (`sim/cpu.py`: the MJX simulator's
-    controller, human, sensor and IK, ~1000x faster than MJX on a CPU); impedance control by default,
-    or DTRT under DCGT in the loop (--dtrt CHECKPOINT_DIR) for closed-loop recordings."""
+    """Record the pHRC training set with C MuJoCo physics on the CPU (`sim/cpu.py`: the MJX simulator's
+    controller, human, sensor and IK, ~1000x faster than MJX on a CPU), under impedance control:
 
-    free: int = 100
+    - free episodes (robot branch): the fixed task at each nominal duration in --free-durations
+      (--free-per-duration each), then --free-random partial tasks from random starts near the path
+      (`cpu.free_start`); all with random pushes up to --push-max N (`cpu.push_force`);
+    - --avoid human-guided avoid episodes of the fixed task (keys fold_in(key(seed), 100 + i)).
+
+    With --dtrt CHECKPOINT_DIR the avoid episodes are recorded with DTRT under DCGT in the loop instead
+    (closed-loop recordings; no free episodes unless asked)."""
+
+    out: Path = Path("data/phrc_impedance.npz")
     avoid: int = 300
     seed: int = 0
-    out: Path = Path("data/phrc_impedance.npz")
+    free_durations: tuple[float, ...] = (8.0, 6.0, 10.0, 7.0, 9.0)
+    free_per_duration: int = 12
+    free_random: int = 60
+    push_max: float = 25.0
     batch: int = 100
     trim: float = 2.0
     """cut each episode this many seconds after it first reaches the goal (the robot branch sees it stop)"""
@@ -628,14 +638,50 @@ class PHRCRecord:
     def run(self) -> None:
         import time
 
-        from dtrt_jax.data import phrc
+        from dtrt_jax.data import phrc, phrc_windows
         from dtrt_jax.fileio import enable_compilation_cache
         from dtrt_jax.sim import cpu
 
         enable_compilation_cache()
-        controller = params = None
-        extra = {}
-        if self.dtrt is not None:
+        t0 = time.perf_counter()
+        parts = []
+        progress = _progress_callback("episodes")
+        if self.dtrt is None:
+            for j, nd in enumerate(self.free_durations):
+                if self.free_per_duration <= 0:
+                    break
+                sc = dataclasses.replace(self.sim.scene, nominal_duration=nd)
+                cfg = dataclasses.replace(self.sim, duration=nd + 4.0, scene=sc)
+                parts.append(
+                    cpu.record(
+                        cfg,
+                        self.free_per_duration,
+                        0,
+                        seed=100 + j,
+                        batch=self.batch,
+                        trim_s=self.trim,
+                        push_max=self.push_max,
+                        progress=progress,
+                    )
+                )
+            if self.free_random > 0:
+                cfg = dataclasses.replace(self.sim, duration=12.0)
+                parts.append(
+                    cpu.record(
+                        cfg,
+                        self.free_random,
+                        0,
+                        seed=200,
+                        batch=self.batch,
+                        trim_s=self.trim,
+                        push_max=self.push_max,
+                        random_free_starts=True,
+                        progress=progress,
+                    )
+                )
+            controller = params = None
+            extra = {}
+        else:
             from dtrt_jax import runtime
 
             controller, params = runtime.make_dtrt_controller(str(self.dtrt), self.runtime)
@@ -644,19 +690,25 @@ class PHRCRecord:
                 "checkpoint": str(self.dtrt),
                 "runtime": dataclasses.asdict(self.runtime),
             }
-        t0 = time.perf_counter()
-        rec = cpu.record(
-            self.sim,
-            self.free,
-            self.avoid,
-            seed=self.seed,
-            batch=self.batch,
-            trim_s=self.trim,
-            controller=controller,
-            params=params,
-            config_extra=extra,
-            progress=_progress_callback("episodes"),
-        )
+        if self.avoid > 0:
+            parts.append(
+                cpu.record(
+                    self.sim,
+                    0,
+                    self.avoid,
+                    seed=self.seed,
+                    batch=self.batch,
+                    trim_s=self.trim,
+                    controller=controller,
+                    params=params,
+                    config_extra=extra,
+                    first_index=100,
+                    progress=progress,
+                )
+            )
+        if not parts:
+            _fail("nothing to record: no free and no avoid episodes asked for")
+        rec = phrc_windows.concat(parts) if len(parts) > 1 else parts[0]
         phrc.save(self.out, rec)
         ok = rec.episodes["goal_reached"] & ~rec.episodes["collided"]
         av = rec.case == 1

@@ -550,6 +550,11 @@ class PHRCWindowConfig:
     """each training episode appears this many times among the training sequences, so one epoch draws this
     many windows (at independent random starts) per episode: the trainer draws one window per sequence per
     epoch, which suits 90k short trajectories but not ~100 long episodes"""
+    position_noise: float = 5e-5
+    """std (m) of white noise added to the positions of each training copy (not to validation/test): an
+    encoder/FK noise model, and what keeps a branch rolled forward on its own forecasts (the robot leading)
+    from amplifying 100 Hz zig-zags -- the simulator's positions are noise-free, and a model trained on
+    perfectly smooth histories reads a 0.1 mm zig-zag as a huge acceleration"""
 
     def window_config(self) -> WindowConfig:
         return WindowConfig(
@@ -639,9 +644,11 @@ class RuntimeConfig:
     """The online estimator (`runtime.py`): both branches at ``dcgt.predictor_hz`` on a ring buffer of
     ``dcgt.control_hz`` samples, DCGT gains and the closed-loop admittance step every sample."""
 
-    lookahead: int = 1
-    """ticks past the current one at which the forecasts are evaluated for the reference (DESIGN §6); 1:
-    the command is the position for t + dt"""
+    lookahead: int = 0
+    """ticks past the current one at which the forecasts are evaluated for the reference (DESIGN §6: at the
+    tick's own time, 0). The admittance step already carries the reference's local motion to t + dt, so 0
+    is the neutral choice when the robot follows its own forecast; each extra tick makes the receding
+    horizon run ahead of the forecast (the commanded speed grows by (lookahead + 2) / 2 per forecast)"""
     dcgt: DCGTConfig = DCGTConfig()
 
 
@@ -659,3 +666,10 @@ class PHRCTrainConfig:
     """both branches (role set per branch); small for the 2-core CPU and the < 2 ms runtime budget"""
     lstm_fc: LSTMFCConfig = LSTMFCConfig()
     train: TrainConfig = TrainConfig(epochs=100, eval_every=300, warmup_steps=100)
+    """the human branch and LSTM+FC share this budget (the Table II comparison)"""
+    robot_position_noise: float = 5e-4
+    """training position noise (m) of the robot branch instead of ``window.position_noise``: rolled forward
+    on its own forecasts (the robot leading) it must follow where it is on the task rather than extrapolate
+    its velocity, or rest becomes an unstable equilibrium (measured in the README: goal reached only with
+    noise of this order)"""
+    robot_epochs: int = 200

@@ -17,8 +17,8 @@ Per call (sample k at t_k, Δt = 1/control_hz = 10 ms):
    positions at the T_fut samples after the newest one; between forecasts the last one is kept;
 3. each branch's reference at this tick (DESIGN §6: "the latest forecast evaluated at that tick's time"):
    with P = [x_{p-1}, x_p, Ŷ_1 .. Ŷ_F] (p the forecast's newest sample, P indexed from τ = -1) and
-   τ = age + lookahead ticks (age = k − p, ``lookahead`` a config field, default 1: the command is for
-   t + Δt), position P(τ), velocity (P(τ+1) − P(τ−1)) / 2Δt, acceleration (P(τ+1) − 2P(τ) + P(τ−1)) / Δt²
+   τ = age + lookahead ticks (age = k − p, ``lookahead`` a config field, default 0: the forecast at the
+   tick's own time; the admittance step carries the reference's local motion to t + Δt), position P(τ), velocity (P(τ+1) − P(τ−1)) / 2Δt, acceleration (P(τ+1) − 2P(τ) + P(τ−1)) / Δt²
    (τ clipped to the forecast);
 4. DCGT (`control.admittance.admittance_step`): κ(f_h), Y_ref = Q_κ⁻¹(Q_h Ŷ_h + Q_r Ŷ_r) (eq. 9), the game's
    gains (per-axis closed form by default; ``solver="general"``: the structured-doubling CARE solver),

@@ -21,7 +21,8 @@ The same structures as the Traj100k protocol (`data/windows.py`), so `training.t
 - the first sample of an episode is repeated before it (the arm starts at rest), as in `windows.cut_window`;
 - the trainer draws one window per training sequence per epoch: each training episode is repeated
   ``cfg.train_repeat`` times among the sequences (``ds.n_train_sequences = repeat x episodes x stride``),
-  so an epoch sees that many windows per episode, at independent random starts.
+  so an epoch sees that many windows per episode, at independent random starts; each training copy's
+  positions get white noise of std ``cfg.position_noise`` (validation and test windows stay clean).
 
 API (stable; helper B's baselines use it):
 
@@ -62,7 +63,7 @@ def case_episodes(rec: phrc.PHRCRecording, case: str) -> np.ndarray:
 
 
 def _check(rec: phrc.PHRCRecording, cfg: C.PHRCWindowConfig) -> None:
-    if cfg.stride < 1 or cfg.t_obs < 2 or cfg.t_fut < 1 or cfg.train_repeat < 1:
+    if cfg.stride < 1 or cfg.t_obs < 2 or cfg.t_fut < 1 or cfg.train_repeat < 1 or cfg.position_noise < 0:
         raise ValueError(f"PHRCWindowConfig needs stride >= 1, t_obs >= 2, t_fut >= 1, got {cfg}")
     if rec.frequency % cfg.stride:
         raise ValueError(f"stride {cfg.stride} does not divide the recording's {rec.frequency} Hz")
@@ -114,13 +115,19 @@ def make_dataset(
     # windows.make_dataset would split the list again: build the dataset from our three groups with the
     # same pieces (subsample, test_windows, feature_stats) as the Traj100k data.
     ds = _dataset_from_groups(
-        pos, extra, (len(tr), len(va), len(te)), rec.frequency, cfg.window_config(), cfg.train_repeat
+        pos,
+        extra,
+        (len(tr), len(va), len(te)),
+        rec.frequency,
+        cfg.window_config(),
+        cfg.train_repeat,
+        cfg.position_noise,
     )
     return dataclasses.replace(ds, train_traj=tr, val_traj=va, test_traj=te)
 
 
 def _dataset_from_groups(
-    pos, extra, sizes, frequency, wcfg: C.WindowConfig, repeat: int
+    pos, extra, sizes, frequency, wcfg: C.WindowConfig, repeat: int, noise: float
 ) -> windows.WindowDataset:
     n_tr, n_va, _ = sizes
     idx = {
@@ -135,8 +142,11 @@ def _dataset_from_groups(
     )
     T = wcfg.t_obs + wcfg.t_fut
     keep = train.lengths >= T
-    train = windows.Sequences(*(np.asarray(x)[keep] for x in train))
-    train = windows.Sequences(*(jnp.asarray(np.repeat(x, repeat, axis=0)) for x in train))
+    train = windows.Sequences(*(np.repeat(np.asarray(x)[keep], repeat, axis=0) for x in train))
+    if noise > 0:
+        rng = np.random.default_rng(wcfg.split_seed)
+        train = train._replace(pos=(train.pos + rng.normal(0.0, noise, train.pos.shape)).astype(np.float32))
+    train = windows.Sequences(*(jnp.asarray(x) for x in train))
 
     def fixed(ix):
         seq = windows.subsample(pick(pos, ix), pick(extra, ix), wcfg.stride, (0,))
@@ -189,3 +199,60 @@ def episode_histories(
     extra_p = np.concatenate([extra, extra[-1:]], 0)
     h = _histories(jnp.asarray(pos_p), jnp.asarray(extra_p), dt, jnp.arange(cfg.t_obs))
     return jax.tree.map(lambda a: a[: pos.shape[0]], h)
+
+
+def select(rec: phrc.PHRCRecording, episodes) -> phrc.PHRCRecording:
+    """The recording restricted to ``episodes`` (indices, in the given order)."""
+    episodes = np.asarray(episodes, np.int64)
+    off, lengths = rec.offsets, np.asarray(rec.lengths)
+    rows = np.concatenate([np.arange(off[i], off[i] + lengths[i]) for i in episodes])
+    return phrc.validate(
+        dataclasses.replace(
+            rec,
+            t=rec.t[rows],
+            x=rec.x[rows],
+            xd=rec.xd[rows],
+            f_h=rec.f_h[rows],
+            lengths=lengths[episodes],
+            case=np.asarray(rec.case)[episodes],
+            samples={k: v[rows] for k, v in rec.samples.items()},
+            episodes={k: np.asarray(v)[episodes] for k, v in rec.episodes.items()},
+        ),
+        "select",
+    )
+
+
+def concat(recs: list[phrc.PHRCRecording]) -> phrc.PHRCRecording:
+    """Episodes of several recordings of the same rate and fields, in order. Scalars come from the first;
+    the config is the JSON list of the parts' configs."""
+    import json
+
+    if not recs:
+        raise ValueError("concat: no recordings")
+    first = recs[0]
+    for j, r in enumerate(recs[1:], 1):
+        if r.frequency != first.frequency:
+            raise ValueError(f"concat: recording {j} is {r.frequency} Hz, recording 0 {first.frequency} Hz")
+        for group in ("samples", "episodes"):
+            a, b = set(getattr(first, group)), set(getattr(r, group))
+            if a != b:
+                raise ValueError(
+                    f"concat: recording {j} has {group} fields {sorted(b ^ a)} that recording 0 lacks or has"
+                )
+    cat = lambda xs: np.concatenate(xs, 0)  # noqa: E731
+    return phrc.validate(
+        phrc.PHRCRecording(
+            t=cat([r.t for r in recs]),
+            x=cat([r.x for r in recs]),
+            xd=cat([r.xd for r in recs]),
+            f_h=cat([r.f_h for r in recs]),
+            lengths=cat([np.asarray(r.lengths) for r in recs]),
+            case=cat([np.asarray(r.case) for r in recs]),
+            frequency=first.frequency,
+            samples={k: cat([r.samples[k] for r in recs]) for k in first.samples},
+            episodes={k: cat([np.asarray(r.episodes[k]) for r in recs]) for k in first.episodes},
+            scalars=dict(first.scalars),
+            config=json.dumps([json.loads(r.config) if r.config else {} for r in recs]),
+        ),
+        "concat",
+    )

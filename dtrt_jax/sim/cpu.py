@@ -33,9 +33,54 @@ from dtrt_jax.sim import scene as scene_lib
 from dtrt_jax.sim.interface import Controller, Observation
 
 
-def make_runner(cfg: SimConfig, controller: Controller, mj_model: mujoco.MjModel | None = None) -> Callable:
+def push_force(key: jax.Array, t, duration: float, push_max: float, n_push: int) -> jax.Array:
+    """A random disturbance on the handle (3,) N at time t: ``n_push`` raised-cosine bumps, each with an
+    amplitude U(0, push_max) N along a uniformly random direction, centre U(0.5, duration − 2) s and width
+    U(0.2, 0.6) s. Used in free episodes of training recordings (DART-style noise injection: the impedance
+    controller's recovery towards the nominal path shows the robot branch how to return to it)."""
+    k_a, k_d, k_c, k_w = jax.random.split(key, 4)
+    amp = push_max * jax.random.uniform(k_a, (n_push,))
+    d = jax.random.normal(k_d, (n_push, 3))
+    d = d / jnp.sqrt(jnp.sum(d * d, -1, keepdims=True) + 1e-12)
+    c = jax.random.uniform(k_c, (n_push,), minval=0.5, maxval=max(duration - 2.0, 0.6))
+    w = jax.random.uniform(k_w, (n_push,), minval=0.2, maxval=0.6)
+    u = jnp.clip((t - c) / w, -1.0, 1.0)
+    bump = 0.5 * (1.0 + jnp.cos(jnp.pi * u)) * (jnp.abs(t - c) < w)
+    return jnp.sum((amp * bump)[:, None] * d, 0)
+
+
+def free_start(key: jax.Array, task, lateral: float = 0.05, mean_speed: float = 0.1, lead: float = 0.25):
+    """A random partial task towards the same goal, for robot-branch training data: the arm starts at rest at
+    p0 = goal + u (start − goal) + U(±lateral) in x and z, u ~ U(0, 1); the reference (minimum jerk to the
+    goal at the nominal mean speed, at least 1 s) starts from a point a fraction U(0, lead) of the path
+    nearer the goal, so the impedance spring sets the arm moving at once (from rest a minimum-jerk start is
+    invisible for a while), and episodes with u < lead start with the reference already at the goal: the
+    arm settles onto it. Returns (task, p0 (3,))."""
+    k_u, k_o, k_l = jax.random.split(key, 3)
+    u = jax.random.uniform(k_u, ())
+    off = jax.random.uniform(k_o, (3,), minval=-lateral, maxval=lateral) * jnp.array([1.0, 0.0, 1.0])
+    p0 = task.goal + u * (task.start - task.goal) + off
+    u_ref = jnp.maximum(u - lead * jax.random.uniform(k_l, ()), 0.0)
+    start = task.goal + u_ref * (task.start - task.goal)
+    dist = jnp.sqrt(jnp.sum((start - task.goal) ** 2))
+    return task._replace(start=start, duration=jnp.maximum(1.0, dist / mean_speed)), p0
+
+
+def make_runner(
+    cfg: SimConfig,
+    controller: Controller,
+    mj_model: mujoco.MjModel | None = None,
+    push_max: float = 0.0,
+    n_push: int = 2,
+    random_free_starts: bool = False,
+) -> Callable:
     """``run(keys (B,), params, case (B,) int, with_human (B,) bool) -> rollout.Episode`` (numpy arrays with
-    a leading batch axis; ``series`` when ``cfg.record_series``). ``params`` is shared by the batch."""
+    a leading batch axis; ``series`` when ``cfg.record_series``). ``params`` is shared by the batch.
+
+    ``push_max`` > 0 adds `push_force` disturbances to the applied handle force of episodes without an
+    active human (free episodes), keyed by the episode's noise key; they enter the sensor like a hand.
+    ``random_free_starts``: free episodes start from `free_start` (partial tasks to the same goal) -- for
+    robot-branch training data that shows the way to the goal from anywhere near the path."""
     n_sub, n_tick, n_period = rollout._rates(cfg)
     m = ur5.make_model(cfg.ur5.n_obstacles, cfg.ur5) if mj_model is None else mj_model
     ix = ur5.ModelIndex(m)
@@ -66,8 +111,8 @@ def make_runner(cfg: SimConfig, controller: Controller, mj_model: mujoco.MjModel
         f_meas = f + bias + noise_std * jax.random.normal(key, (3,), f.dtype)
         return Observation(jnp.asarray(t, x.dtype), x, xd, f_meas, q, qd)
 
-    def start(sc):
-        return ur5.solve_ik(sc.task.start, rot_des, q_seed)
+    def start(p):
+        return ur5.solve_ik(p, rot_des, q_seed)
 
     def init(sc, params, key_noise, q, qd, f_sensor, r_ft):
         obs0 = observe(q, qd, f_sensor, r_ft, 0.0, sc.sensor_bias, jax.random.fold_in(key_noise, 0))
@@ -87,6 +132,9 @@ def make_runner(cfg: SimConfig, controller: Controller, mj_model: mujoco.MjModel
             sc.human, sc.plan, hstate, sc.task, t, obs.x, obs.xd, dt_c, parts
         )
         f_true = jnp.where(sc.human_active, f_true, 0.0)
+        if push_max > 0:
+            push = push_force(jax.random.fold_in(key_noise, 2**31 - 1), t, cfg.duration, push_max, n_push)
+            f_true = jnp.where(sc.human_active, f_true, push)
         guiding = guiding & sc.human_active
         cstate, cmd = controller.step(params, cstate, obs)
         q_ik = ur5.dls_ik_step(q_c, cmd.x_cmd, rot_des, cfg.inner.ik_damping, cfg.inner.ik_iterations)
@@ -139,7 +187,15 @@ def make_runner(cfg: SimConfig, controller: Controller, mj_model: mujoco.MjModel
             split = jax.vmap(jax.random.split)(keys)  # as rollout.rollout: (scene key, noise key)
             k_scene, k_noise = split[:, 0], split[:, 1]
             sc = sample_b(k_scene, jnp.asarray(case, jnp.int32), jnp.asarray(with_human, bool))
-            q0 = np.asarray(start_b(sc), np.float64)
+            q0 = np.asarray(start_b(sc.task.start), np.float64)
+            if random_free_starts:
+                moved, p0 = jax.vmap(lambda k, t: free_start(jax.random.fold_in(k, 2**31 - 2), t))(
+                    k_noise, sc.task
+                )
+                free = ~np.asarray(sc.human_active)
+                sel = lambda a, b: jnp.where(free.reshape((-1,) + (1,) * (a.ndim - 1)), a, b)  # noqa: E731
+                sc = sc._replace(task=jax.tree.map(sel, moved, sc.task))
+                q0 = np.where(free[:, None], np.asarray(start_b(p0), np.float64), q0)
             mocap = np.asarray(sc.obstacles.pos, np.float64)
             active = sc.obstacles.active
             datas = []
@@ -264,12 +320,17 @@ def record(
     params=None,
     config_extra: dict | None = None,
     progress: Callable[[int, int], None] | None = None,
+    push_max: float = 0.0,
+    random_free_starts: bool = False,
+    first_index: int = 0,
 ):
     """`sim.record.record` with C MuJoCo physics: ``n_free`` free then ``n_avoid`` avoid episodes (episode i
     has key ``fold_in(key(seed), i)``, the MJX recorder's episodes), as a `data.phrc.PHRCRecording`.
 
     ``controller``/``params``: default the plain impedance controller with `ImpedanceConfig()` (the
-    recordings' controller); pass another (e.g. DTRT under DCGT) to record closed-loop episodes."""
+    recordings' controller); pass another (e.g. DTRT under DCGT) to record closed-loop episodes.
+    ``first_index``: the episodes are those of index first_index.. of the seed (a recording's continuation).
+    ``push_max``, ``random_free_starts``: see `make_runner` (free episodes only)."""
     import dataclasses
     import json
 
@@ -289,9 +350,9 @@ def record(
     else:
         ctrl_name = {"controller": "custom"}
     n = n_free + n_avoid
-    keys = record_lib.episode_keys(seed, n)
+    keys = record_lib.episode_keys(seed, first_index + n)[first_index:]
     cases = np.array([scene_lib.CASE_FREE] * n_free + [scene_lib.CASE_AVOID] * n_avoid, np.int32)
-    run = make_runner(cfg, controller)
+    run = make_runner(cfg, controller, push_max=push_max, random_free_starts=random_free_starts)
     parts = []
     for a in range(0, n, batch):
         idx = np.arange(a, min(a + batch, n))
@@ -305,9 +366,12 @@ def record(
         **(config_extra or {}),
         "physics": "C MuJoCo (sim/cpu.py)",
         "seed": seed,
+        "first_index": first_index,
         "n_free": n_free,
         "n_avoid": n_avoid,
         "trim_s": trim_s,
+        "free_push_max_N": push_max,
+        "random_free_starts": random_free_starts,
         "episode_key": "fold_in(key(seed), index); free episodes first",
     }
     return record_lib.to_recording(ep, cfg, seed, trim_s, json.dumps(config, sort_keys=True))

@@ -62,13 +62,17 @@ def train_phrc(
     (when done), the data split (episode indices) and the number of windows."""
     out = Path(out_dir)
     t_start = time.perf_counter()
-    datasets: dict[str, object] = {}
+    datasets: dict[tuple, object] = {}
     results = {}
     for name in runs:
         model, model_cfg, branch = run_spec(name, cfg)
-        if branch not in datasets:
-            datasets[branch] = phrc_windows.make_dataset(rec, branch, cfg.window)
-        ds = datasets[branch]
+        wcfg, tcfg = cfg.window, cfg.train
+        if name == "robot":
+            wcfg = dataclasses.replace(wcfg, position_noise=cfg.robot_position_noise)
+            tcfg = dataclasses.replace(tcfg, epochs=cfg.robot_epochs)
+        if (branch, wcfg) not in datasets:
+            datasets[(branch, wcfg)] = phrc_windows.make_dataset(rec, branch, wcfg)
+        ds = datasets[(branch, wcfg)]
         left = None if time_limit_s is None else time_limit_s - (time.perf_counter() - t_start)
         if left is not None and left < 10:
             results[name] = {"done": False, "skipped": "time limit"}
@@ -84,7 +88,7 @@ def train_phrc(
         r = train.train(
             model,
             model_cfg,
-            cfg.train,
+            tcfg,
             ds,
             out / name,
             data_info=info,

@@ -1,0 +1,209 @@
+"""Closed-loop shift: how the human force and the motion differ when DTRT (under DCGT) is in the loop instead of
+the impedance controller the training recordings were made with -- and whether it hurts DTRT's predictions.
+
+The same avoid scenes (same episode keys: same obstacles, human, sensor noise) are simulated twice with C
+MuJoCo physics (`sim/cpu.py`): once under plain impedance control (as the recordings) and once with the
+DTRT runtime as the controller. Reported per controller, over all samples of the episodes and over the
+guided samples (the simulated human's own label):
+
+- ‖f_h‖ (measured) mean, std, percentiles 50/90/99, max; the applied force too; speed ‖ẋ‖ likewise;
+- two-sample Kolmogorov-Smirnov distance between the two controllers' ‖f_h‖ and ‖ẋ‖ distributions;
+- the human branch's open-loop errors on each set (one-step e_avg/e_max and 12-step ML ADE/FDE): if they
+  grow markedly on the closed-loop episodes, the shift matters and closed-loop recordings are worth
+  training on (``dtrt phrc record --dtrt checkpoints/dtrt_phrc``).
+
+    python experiments/phrc_force_shift.py --n 32        # -> results/phrc_force_shift.md|json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from dtrt_jax import config as C
+from dtrt_jax import runtime
+from dtrt_jax.data import phrc, phrc_windows, windows
+from dtrt_jax.fileio import enable_compilation_cache, write_text
+from dtrt_jax.sim import cpu
+from dtrt_jax.training import evaluate, predictor
+
+
+def dist(a: np.ndarray) -> dict:
+    return {
+        "mean": float(a.mean()),
+        "std": float(a.std()),
+        "p50": float(np.percentile(a, 50)),
+        "p90": float(np.percentile(a, 90)),
+        "p99": float(np.percentile(a, 99)),
+        "max": float(a.max()),
+        "n": int(a.size),
+    }
+
+
+def ks(a: np.ndarray, b: np.ndarray) -> float:
+    """Two-sample Kolmogorov-Smirnov statistic sup |F_a − F_b|."""
+    grid = np.sort(np.concatenate([a, b]))
+    fa = np.searchsorted(np.sort(a), grid, side="right") / a.size
+    fb = np.searchsorted(np.sort(b), grid, side="right") / b.size
+    return float(np.abs(fa - fb).max())
+
+
+def summary(rec: phrc.PHRCRecording) -> dict:
+    f = np.linalg.norm(rec.f_h, axis=1)
+    ft = np.linalg.norm(rec.samples["f_h_true"], axis=1)
+    v = np.linalg.norm(rec.xd, axis=1)
+    g = rec.samples["guiding"].astype(bool)
+    ep = rec.episodes
+    return {
+        "f_h_norm": dist(f),
+        "f_h_norm_guided": dist(f[g]),
+        "f_h_true_norm": dist(ft),
+        "speed": dist(v),
+        "speed_guided": dist(v[g]),
+        "guided_share": float(g.mean()),
+        "success": float((ep["goal_reached"] & ~ep["collided"]).mean()),
+        "collided": float(ep["collided"].mean()),
+    }
+
+
+def prediction_errors(rec: phrc.PHRCRecording, human_dir: Path, cfg: C.PHRCWindowConfig) -> dict:
+    fns, params, _ = predictor.load_params(human_dir)
+    eps = np.arange(rec.n_episodes)
+    pos = [rec.x[o : o + n] for o, n in zip(rec.offsets, rec.lengths, strict=True)]
+    ext = [rec.f_h[o : o + n] for o, n in zip(rec.offsets, rec.lengths, strict=True)]
+    seq = windows.subsample(pos, ext, 1, (0,))
+    w = windows.test_windows(
+        windows.Sequences(*(jax.numpy.asarray(a) for a in seq)), cfg.window_config(), 0.01
+    )
+    e = evaluate.prediction_errors(evaluate.make_prediction_eval(fns, 20), params, w, jax.random.key(0))
+    ml = jax.jit(lambda p, h: fns.most_likely(p, h)[:, 0] + h.origin)
+    from dtrt_jax import metrics
+
+    avg, mx = [], []
+    for i in eps:
+        h = phrc_windows.episode_histories(rec, int(i), cfg, force=True)
+        pred = ml(params, h)
+        a, m = metrics.one_step_errors(pred, rec.episode(int(i))["x"])
+        avg.append(float(a) * 1e3)
+        mx.append(float(m) * 1e3)
+    return {
+        "one_step_e_avg_mm": float(np.mean(avg)),
+        "one_step_e_max_mm": float(np.mean(mx)),
+        "ml_ade_mm": e["ml_ade_mm"],
+        "ml_fde_mm": e["ml_fde_mm"],
+        "n_windows": e["n_windows"],
+    }
+
+
+def main(argv=None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--dtrt-dir", default="checkpoints/dtrt_phrc")
+    ap.add_argument("--n", type=int, default=32, help="avoid episodes per controller")
+    ap.add_argument("--seed", type=int, default=7, help="episode keys: fold_in(key(seed), i) (unseen scenes)")
+    ap.add_argument("--batch", type=int, default=32)
+    ap.add_argument("--results", default="results")
+    ap.add_argument("--save-recordings", default=None, help="folder for the two NPZ recordings")
+    a = ap.parse_args(argv)
+    enable_compilation_cache()
+    sim = C.SimConfig()
+    t0 = time.perf_counter()
+    rec_imp = cpu.record(sim, 0, a.n, seed=a.seed, batch=a.batch, trim_s=2.0)
+    t_imp = time.perf_counter() - t0
+    ctrl, params = runtime.make_dtrt_controller(a.dtrt_dir)
+    t0 = time.perf_counter()
+    rec_dtrt = cpu.record(
+        sim,
+        0,
+        a.n,
+        seed=a.seed,
+        batch=a.batch,
+        trim_s=2.0,
+        controller=ctrl,
+        params=params,
+        config_extra={"controller": "dtrt", "checkpoint": a.dtrt_dir},
+    )
+    t_dtrt = time.perf_counter() - t0
+    if a.save_recordings:
+        phrc.save(Path(a.save_recordings) / "force_shift_impedance.npz", rec_imp)
+        phrc.save(Path(a.save_recordings) / "force_shift_dtrt.npz", rec_dtrt)
+    human = Path(a.dtrt_dir) / "human"
+    meta = json.loads((human / "meta.json").read_text())
+    w = meta["window_config"]
+    wcfg = C.PHRCWindowConfig(t_obs=w["t_obs"], t_fut=w["t_fut"])
+    s_imp, s_dtrt = summary(rec_imp), summary(rec_dtrt)
+    f_i, f_d = np.linalg.norm(rec_imp.f_h, axis=1), np.linalg.norm(rec_dtrt.f_h, axis=1)
+    v_i, v_d = np.linalg.norm(rec_imp.xd, axis=1), np.linalg.norm(rec_dtrt.xd, axis=1)
+    report = {
+        "protocol": f"{a.n} avoid scenes (keys fold_in(key({a.seed}), i)) under impedance control and under "
+        "DTRT+DCGT, C MuJoCo physics; statistics over all 100 Hz samples (and the guided ones)",
+        "impedance": s_imp,
+        "dtrt": s_dtrt,
+        "ks_f_h_norm": ks(f_i, f_d),
+        "ks_speed": ks(v_i, v_d),
+        "human_branch_errors": {
+            "on_impedance_episodes": prediction_errors(rec_imp, human, wcfg),
+            "on_dtrt_episodes": prediction_errors(rec_dtrt, human, wcfg),
+        },
+        "sim_seconds": {"impedance": t_imp, "dtrt": t_dtrt},
+        "device": str(jax.devices()[0]),
+        "platform": platform.platform(),
+        "checkpoint": a.dtrt_dir,
+    }
+    out = Path(a.results)
+    write_text(out / "phrc_force_shift.json", json.dumps(report, indent=2))
+    md = markdown(report)
+    write_text(out / "phrc_force_shift.md", md)
+    print(md)
+    return report
+
+
+def markdown(r: dict) -> str:
+    i, d = r["impedance"], r["dtrt"]
+
+    def row(name, key):
+        a, b = i[key], d[key]
+        return (
+            f"| {name} | {a['mean']:.2f} ± {a['std']:.2f} | {a['p50']:.2f} / {a['p90']:.2f} / {a['p99']:.2f} | "
+            f"{b['mean']:.2f} ± {b['std']:.2f} | {b['p50']:.2f} / {b['p90']:.2f} / {b['p99']:.2f} |"
+        )
+
+    e_i, e_d = r["human_branch_errors"]["on_impedance_episodes"], r["human_branch_errors"]["on_dtrt_episodes"]
+    lines = [
+        "# Closed-loop shift: impedance-control recordings vs DTRT in the loop",
+        "",
+        r["protocol"] + ".",
+        "",
+        "| quantity | impedance mean ± std | p50 / p90 / p99 | DTRT mean ± std | p50 / p90 / p99 |",
+        "| --- | --- | --- | --- | --- |",
+        row("‖f_h‖ measured, N", "f_h_norm"),
+        row("‖f_h‖ measured, guided samples, N", "f_h_norm_guided"),
+        row("‖f_h‖ applied, N", "f_h_true_norm"),
+        row("speed ‖ẋ‖, m/s", "speed"),
+        row("speed, guided samples, m/s", "speed_guided"),
+        "",
+        f"KS distance: ‖f_h‖ {r['ks_f_h_norm']:.3f}, speed {r['ks_speed']:.3f}. Guided share: impedance "
+        f"{i['guided_share']:.1%}, DTRT {d['guided_share']:.1%}. Success (goal, no contact): impedance "
+        f"{i['success']:.1%}, DTRT {d['success']:.1%}.",
+        "",
+        "Human branch (trained on impedance recordings), open loop on each set:",
+        "",
+        "| episodes | one-step e_avg mm | one-step e_max mm | 12-step ML ADE mm | ML FDE mm |",
+        "| --- | --- | --- | --- | --- |",
+        f"| impedance | {e_i['one_step_e_avg_mm']:.3f} | {e_i['one_step_e_max_mm']:.3f} | {e_i['ml_ade_mm']:.3f} | "
+        f"{e_i['ml_fde_mm']:.3f} |",
+        f"| DTRT in the loop | {e_d['one_step_e_avg_mm']:.3f} | {e_d['one_step_e_max_mm']:.3f} | "
+        f"{e_d['ml_ade_mm']:.3f} | {e_d['ml_fde_mm']:.3f} |",
+        "",
+        f"Device: {r['device']}.",
+    ]
+    return "\n".join(lines) + "\n"
+
+
+if __name__ == "__main__":
+    main()
