@@ -26,7 +26,8 @@ franceschi — Franceschi et al., IROS 2023
     human branch) forecasts the human's trajectory at 50 Hz: the human's reference; the robot's reference
     is the task's minimum-jerk nominal path (its planned motion: Franceschi's robot has a task trajectory
     and no learned model of it); DCGT role allocation with the paper's parameters (DCGTConfig defaults)
-    arbitrates (`sim.baseline_controllers.forecast_dcgt_controller`). Human guides only while detouring.
+    arbitrates (`sim.baseline_controllers.forecast_dcgt_controller`; the forecast evaluated at the tick with
+    DTRT's `RuntimeConfig.lookahead`). Human guides only while detouring.
 dtrt
     DTRT: both branches (checkpoints/dtrt_phrc/) under DCGT, `runtime.make_dtrt_controller`.
 """
@@ -106,6 +107,7 @@ def make_method(
     cremer_cfg: C.CremerConfig = C.CremerConfig(),
     impedance_cfg: C.ImpedanceConfig = C.ImpedanceConfig(),
     dcgt_cfg: C.DCGTConfig = C.DCGTConfig(),
+    runtime_cfg: C.RuntimeConfig = C.RuntimeConfig(),
     seed: int = 0,
 ) -> Method:
     """The method's controller and params (loading its checkpoint where it has one)."""
@@ -157,15 +159,26 @@ def make_method(
             return branch.most_likely(p, h)[0] + h.origin[0]
 
         every = int(round(dcgt_cfg.control_hz / dcgt_cfg.predictor_hz))
+        # the forecast is evaluated at the tick exactly as DTRT's runtime does (same lookahead)
         ctrl = bc.forecast_dcgt_controller(
-            dt, forecast, hist, branch.t_fut, every=every, solver=dcgt_cfg.solver
+            dt,
+            forecast,
+            hist,
+            branch.t_fut,
+            every=every,
+            lookahead=runtime_cfg.lookahead,
+            solver=dcgt_cfg.solver,
         )
         params = (fparams, DCGTParams.from_config(dcgt_cfg))
-        spec |= {"dcgt": dataclasses.asdict(dcgt_cfg), "checkpoint": str(franceschi_dir)}
+        spec |= {
+            "dcgt": dataclasses.asdict(dcgt_cfg),
+            "lookahead": runtime_cfg.lookahead,
+            "checkpoint": str(franceschi_dir),
+        }
     else:
         from dtrt_jax import runtime
 
-        rcfg = C.RuntimeConfig(dcgt=dcgt_cfg)
+        rcfg = dataclasses.replace(runtime_cfg, dcgt=dcgt_cfg)
         ctrl, params = runtime.make_dtrt_controller(str(dtrt_dir), rcfg)
         spec |= {"runtime": dataclasses.asdict(rcfg), "checkpoint": str(dtrt_dir)}
     return Method(name, LABELS[name], ctrl, params, FULL_TIME_HUMAN[name], spec)
