@@ -186,7 +186,7 @@ def forecast_dcgt_controller(
     history: int,
     horizon: int,
     every: int = 2,
-    lookahead: int = 1,
+    lookahead: int = 0,
     solver: str = "diagonal",
 ) -> Controller:
     """params = (forecast params, `control.dcgt.DCGTParams`).
