@@ -21,6 +21,7 @@ from dtrt_jax.sim import baseline_controllers as bc
 from dtrt_jax.sim.interface import Observation, Task
 
 DT = 0.01
+CREMER_STEP = jax.jit(cremer.step, static_argnums=5)
 
 
 def _load_experiment():
@@ -106,7 +107,7 @@ def test_cremer_adaptation_matches_numpy_loop(law):
     rng = np.random.default_rng(1)
     Un, Vn = U.copy(), np.asarray(st.V, np.float64).copy()
     e_a, f_lp, started = np.zeros(3), np.zeros(3), False
-    step = jax.jit(cremer.step, static_argnums=5)
+    step = CREMER_STEP
     for _ in range(6):
         x = rng.uniform(-0.5, 0.5, 3)
         xd = rng.uniform(-0.2, 0.2, 3)
@@ -137,7 +138,7 @@ def test_cremer_reach_clip_and_next_position():
     V[-1, 3:] = [0.5, 0.0, -0.5]
     st = st._replace(V=jnp.asarray(V))
     x = jnp.zeros(3)
-    _, out = cremer.step(params, st, x, x, x, DT)
+    _, out = CREMER_STEP(params, st, x, x, x, DT)
     np.testing.assert_allclose(np.asarray(out.x_m), [0.25, -0.25, 0.1], atol=1e-6)
     np.testing.assert_allclose(np.asarray(cremer.next_position(out, DT)), [2.005, -2.0, 0.095], atol=1e-6)
 
