@@ -5,13 +5,15 @@ A leaf module like ``fileio``: it imports nothing else from the package, so ``tr
 both build on it.
 
 How the work is split. Every batched function of the package is ``jit(vmap(f))`` or a jit'd step whose
-arrays carry the batch on one axis. Here that axis is given a ``NamedSharding(mesh, P(..., "data"))`` and
-everything else ``NamedSharding(mesh, P())`` (replicated); XLA's SPMD partitioner then runs each device on
-its slice of the batch and inserts the collectives the maths needs -- for a training step the mean of the
-loss over the batch becomes a per-device partial mean and one all-reduce of the gradients; for episodes
-(independent of each other) none at all. The values do not depend on the device count up to the order of
-floating-point sums, and random numbers do not depend on it at all (``jax_threefry_partitionable``, on by
-default, draws the same bits however an array is split).
+arrays carry the batch on one axis. That axis gets ``NamedSharding(mesh, P(..., "data"))``, everything else
+``NamedSharding(mesh, P())`` (replicated).
+- Training (``training/train.py``): jit with these in/out shardings; XLA's SPMD partitioner runs each
+  device on its slice and turns the batch mean of the loss into per-device partial means plus one
+  all-reduce of the gradients. Random numbers do not depend on the split (``jax_threefry_partitionable``,
+  on by default, draws the same bits however an array is split), so only the order of floating-point sums
+  changes with the device count.
+- Independent items (episodes, sweep points): :func:`sharded_jit`, ``jit(shard_map(vmap(f)))``: each device
+  runs the same vmapped program on its slice, with no communication (see there why not the partitioner).
 
 The batch must split evenly: :func:`check_divisible` refuses a batch of ``n`` over ``k`` devices unless
 ``k`` divides ``n``, naming both sizes. Episode batches may instead be padded (:func:`pad_batch`: the last
@@ -40,6 +42,11 @@ then let each process upload only the slices its own devices hold (``jax.make_ar
 Results sharded over hosts are not all addressable from one process: :func:`gather` brings them to every
 host. Files (logs, checkpoints' meta.json) should be written by process 0 only (``jax.process_index()``).
 Collectives between hosts go over NCCL; leave NVLink multicast (NCCL_NVLS_ENABLE) off on shared machines.
+
+What has been run multi-process: two CPU processes of two devices each on one machine (gloo collectives;
+tests/test_parallel.py, slow) -- a data-parallel training step and a padded sweep equal the one-process
+results. Not yet: ``training.train.train`` across hosts (its log and checkpoint files are written by every
+process, and its evaluation gathers through ``jax.device_get``), and any run on several GPU hosts.
 """
 
 from __future__ import annotations
@@ -126,9 +133,10 @@ def check_divisible(n: int, mesh: Mesh, what: str = "batch") -> None:
     k = mesh.size
     if n % k:
         lo, hi = (n // k) * k, -(-n // k) * k
+        near = f"{lo} or {hi}" if lo else f"{hi}"
         raise ValueError(
             f"{what} of {n} does not divide evenly over the {k} devices of the mesh: use a multiple of {k} "
-            f"(e.g. {lo or hi} or {hi}) or a mesh of a divisor of {n} devices"
+            f"(e.g. {near}) or a mesh of a divisor of {n} devices"
         )
 
 
@@ -155,8 +163,8 @@ def replicate(tree: Any, mesh: Mesh) -> Any:
 
 
 def shard_batch(tree: Any, mesh: Mesh, axis: int = 0) -> Any:
-    """Every leaf of ``tree`` split on ``axis`` over the mesh; all leaves must share that axis's size and
-    it must divide over the devices (else a ValueError naming the leaf and the sizes)."""
+    """Every leaf of ``tree`` split on ``axis`` over the mesh; each leaf's size on that axis must divide
+    over the devices (else a ValueError naming the leaf and the sizes)."""
     sh = batch_sharding(mesh, axis)
     leaves = jax.tree_util.tree_leaves_with_path(tree)
     for path, x in leaves:

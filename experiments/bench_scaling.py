@@ -13,8 +13,9 @@ the first N devices, `dtrt_jax.parallel.make_mesh(N)`):
 - sim, strong:   a fixed total of ``--sim-total`` episodes split N ways.
 
 Efficiency = throughput_N / (N * throughput_1) (1.0 = perfect scaling) for both kinds. Compile time is
-reported beside the run time, never in it; each run is timed after a warm-up call (training) or as the best
-of ``--repeats`` calls (simulation). Training uses synthetic windows of the real shapes (the throughput does
+reported beside the run time, never in it; each run is timed after a warm-up call (the first execution
+of a program pays one-time costs: measured 1.8 s against 0.1 s on the CPU), simulation as the best of
+``--repeats`` calls. Training uses synthetic windows of the real shapes (the throughput does
 not depend on the values). Items run in priority order -- sim weak, train weak, train strong, sim strong --
 and one whose estimated cost would pass ``--deadline-s`` is skipped and listed. The JSON
 (``results/bench_scaling_<platform>_<N>x<device kind>[_<tag>].json``) is rewritten after every item.
@@ -84,7 +85,9 @@ class TrainBench:
 
     def run(self, mesh, global_batch: int) -> dict:
         parallel.check_divisible(global_batch, mesh, "global training batch")
-        state = parallel.replicate(self.train.init_state(self.params, self.tx), mesh)
+        # a fresh copy: the call donates its state, and on one device replicate() is no copy
+        params = jax.tree.map(jnp.copy, self.params)
+        state = parallel.replicate(self.train.init_state(params, self.tx), mesh)
         batches = parallel.shard_batch(
             _synthetic_windows(self.rng, self.steps_per_call, global_batch), mesh, axis=1
         )
@@ -141,6 +144,7 @@ class SimBench:
         t0 = time.perf_counter()
         compiled = run.jitted.lower(*args).compile()
         t_compile = time.perf_counter() - t0
+        jax.block_until_ready(compiled(*args))  # warm-up: the first execution pays one-time costs
         times, success = [], None
         for _ in range(self.repeats):
             t0 = time.perf_counter()
@@ -177,7 +181,7 @@ def main(argv=None) -> dict:
         "--sim-total", type=int, default=None, help="sim strong: total episodes (default --episodes)"
     )
     ap.add_argument("--duration", type=float, default=0.2 if on_cpu else 2.0, help="episode length, s")
-    ap.add_argument("--repeats", type=int, default=1 if on_cpu else 3)
+    ap.add_argument("--repeats", type=int, default=2)
     ap.add_argument("--train-per-device", type=int, default=32 if on_cpu else 256)
     ap.add_argument(
         "--train-global", type=int, default=None, help="train strong: global batch (default per-device)"
@@ -186,7 +190,8 @@ def main(argv=None) -> dict:
     ap.add_argument("--calls", type=int, default=2 if on_cpu else 4, help="timed training calls")
     ap.add_argument("--deadline-s", type=float, default=480.0, help="skip items that would end after this")
     ap.add_argument("--tag", default="")
-    ap.add_argument("--out", type=Path, default=None)
+    ap.add_argument("--results", type=Path, default=Path("results"), help="folder of the default JSON name")
+    ap.add_argument("--out", type=Path, default=None, help="JSON path (overrides --results)")
     ap.add_argument("--cache", type=str, default=None, help="JAX compilation cache dir")
     args = ap.parse_args(argv)
     enable_compilation_cache(args.cache)
@@ -201,7 +206,7 @@ def main(argv=None) -> dict:
     kind = avail[0].device_kind
     sim_total = args.sim_total or args.episodes
     train_global = args.train_global or args.train_per_device
-    out = args.out or Path("results") / (
+    out = args.out or args.results / (
         f"bench_scaling_{jax.default_backend()}_{len(avail)}x{_slug(kind)}{'_' + args.tag if args.tag else ''}.json"
     )
     forced = "xla_force_host_platform_device_count" in os.environ.get("XLA_FLAGS", "")

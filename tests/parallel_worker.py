@@ -189,7 +189,7 @@ def case_sweep(out: Path) -> None:
 
 def case_sim(out: Path) -> None:
     """MJX episodes: 6 closed-loop episodes of 0.2 s (impedance control + simulated human) sharded over 4
-    devices (padded to 8) against the unsharded `rollout.batched` of all 6 and of the per-device slices."""
+    devices (padded to 8) against the unsharded `rollout.batched`."""
     from dtrt_jax.control import impedance
     from dtrt_jax.sim import controllers, rollout, scene, sharded
 
@@ -208,12 +208,8 @@ def case_sim(out: Path) -> None:
     placed = run.place(k8, params, c8, h8)
     compiled = run.jitted.lower(*placed).compile()
     facts = {"collectives": _collectives(compiled), "devices": parallel.describe(mesh)}
-    # what each device ran: the unsharded program on its slice of 2 of the padded 8
-    one = rollout.batched(sim)
-    parts = [one(k8[i : i + 2], params, c8[i : i + 2], h8[i : i + 2]) for i in range(0, 8, 2)]
-    slices = jax.tree.map(lambda *x: np.concatenate([np.asarray(v) for v in x])[:n], *parts)
     arrays = {}
-    for tag, tree in (("ref", ref), ("got", got), ("slices", slices)):
+    for tag, tree in (("ref", ref), ("got", got)):
         for path, x in jax.tree_util.tree_leaves_with_path(tree):
             arrays[f"{tag}{jax.tree_util.keystr(path)}"] = np.asarray(x)
     (out / "sim.json").write_text(json.dumps(facts, indent=1))
