@@ -615,7 +615,8 @@ class PHRCRecord:
     - free episodes (robot branch): the fixed task at each nominal duration in --free-durations
       (--free-per-duration each), then --free-random partial tasks from random starts near the path
       (`cpu.free_start`); all with random pushes up to --push-max N (`cpu.push_force`);
-    - --avoid human-guided avoid episodes of the fixed task (keys fold_in(key(seed), 100 + i)).
+    - --avoid human-guided avoid episodes of the fixed task (keys fold_in(key(seed), 100 + i));
+    - --free-random-late more partial tasks, appended last.
 
     With --dtrt CHECKPOINT_DIR the avoid episodes are recorded with DTRT under DCGT in the loop instead
     (closed-loop recordings; no free episodes unless asked)."""
@@ -626,6 +627,9 @@ class PHRCRecord:
     free_durations: tuple[float, ...] = (8.0, 6.0, 10.0, 7.0, 9.0)
     free_per_duration: int = 12
     free_random: int = 60
+    free_random_late: int = 120
+    """more partial tasks from random starts (seed 201), appended after the avoid episodes (so the avoid
+    episodes keep their indices, and every split of them, when these are added)"""
     push_max: float = 25.0
     batch: int = 100
     trim: float = 2.0
@@ -703,6 +707,21 @@ class PHRCRecord:
                     params=params,
                     config_extra=extra,
                     first_index=100,
+                    progress=progress,
+                )
+            )
+        if self.dtrt is None and self.free_random_late > 0:
+            cfg = dataclasses.replace(self.sim, duration=12.0)
+            parts.append(
+                cpu.record(
+                    cfg,
+                    self.free_random_late,
+                    0,
+                    seed=201,
+                    batch=self.batch,
+                    trim_s=self.trim,
+                    push_max=self.push_max,
+                    random_free_starts=True,
                     progress=progress,
                 )
             )

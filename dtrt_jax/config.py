@@ -667,9 +667,9 @@ class PHRCTrainConfig:
     lstm_fc: LSTMFCConfig = LSTMFCConfig()
     train: TrainConfig = TrainConfig(epochs=100, eval_every=300, warmup_steps=100)
     """the human branch and LSTM+FC share this budget (the Table II comparison)"""
-    robot_position_noise: float = 5e-4
+    robot_position_noise: float = 3e-4
     """training position noise (m) of the robot branch instead of ``window.position_noise``: rolled forward
     on its own forecasts (the robot leading) it must follow where it is on the task rather than extrapolate
     its velocity, or rest becomes an unstable equilibrium (measured in the README: goal reached only with
     noise of this order)"""
-    robot_epochs: int = 200
+    robot_epochs: int = 100

@@ -43,7 +43,7 @@ def _branch(role, n_extra, seed):
     fns = dtrt.make_model(
         dataclasses.replace(C.DTRTConfig(), branch=BRANCH, role=role), _stats(n_extra), T_OBS, T_FUT, DT
     )
-    params = fns.init(jax.random.key(seed), predictor.dummy_history(T_OBS, n_extra))
+    params = jax.jit(fns.init)(jax.random.key(seed), predictor.dummy_history(T_OBS, n_extra))
     return runtime.Branch(fns.most_likely, T_OBS, T_FUT, 100.0, n_extra), params, fns
 
 
