@@ -451,7 +451,11 @@ def main(argv=None) -> dict:
         },
     }
     written = write_tables(results, out, meta) if results else []
-    fig = plot_fig5(out, args.seed, list(results))
+    try:
+        fig = plot_fig5(out, args.seed, list(results))
+    except ImportError as e:  # e.g. no matplotlib on a GPU image: draw it later with --aggregate-only
+        fig = None
+        print(f"figure skipped ({e}); run with --aggregate-only where matplotlib is installed")
     for p in [*written, fig]:
         if p is not None:
             print(f"wrote {p}")
