@@ -124,3 +124,42 @@ def ship(out_dir: str | Path, dest: str | Path = "checkpoints", runs: tuple[str,
         src = Path(out_dir) / name
         shipped[name] = str(checkpoint.export_best(src, Path(dest) / SHIP_DIRS[name]))
     return shipped
+
+
+def closed_loop_dataset(
+    rec_imp: phrc.PHRCRecording, rec_cl: phrc.PHRCRecording, cfg: C.PHRCWindowConfig = C.PHRCWindowConfig()
+):
+    """Human-branch windows from impedance recordings plus closed-loop recordings of the same scenes.
+
+    ``rec_cl``'s avoid episode j must be the scene of ``rec_imp``'s avoid episode j (``dtrt phrc record
+    --dtrt ...`` with the same seed). The split is the impedance recording's (`split_episodes`): train and
+    validation take both recordings of their scenes, the test set stays the held-out impedance episodes
+    (Table II's), so no test scene is ever trained on. Returns (dataset, closed-loop test episode indices
+    of ``rec_cl``)."""
+    av_imp = phrc_windows.case_episodes(rec_imp, "avoid")
+    av_cl = phrc_windows.case_episodes(rec_cl, "avoid")
+    if len(av_cl) != len(av_imp):
+        raise ValueError(
+            f"closed-loop recording has {len(av_cl)} avoid episodes, the impedance one {len(av_imp)}: they "
+            "must cover the same scenes"
+        )
+    tr, va, te = phrc_windows.split_episodes(rec_imp, "avoid", cfg)
+    local = {int(e): j for j, e in enumerate(av_imp)}
+    cl = lambda idx: av_cl[[local[int(i)] for i in idx]]  # noqa: E731
+
+    def arrays(rec, idx):
+        return [phrc_windows._episode_arrays(rec, int(i)) for i in idx]
+
+    groups = arrays(rec_imp, tr) + arrays(rec_cl, cl(tr)), arrays(rec_imp, va) + arrays(rec_cl, cl(va))
+    test = arrays(rec_imp, te)
+    allg = groups[0] + groups[1] + test
+    ds = phrc_windows._dataset_from_groups(
+        [a[0] for a in allg],
+        [a[1] for a in allg],
+        (len(groups[0]), len(groups[1]), len(test)),
+        rec_imp.frequency,
+        cfg.window_config(),
+        cfg.train_repeat,
+        cfg.position_noise,
+    )
+    return dataclasses.replace(ds, train_traj=tr, val_traj=va, test_traj=te), cl(te)

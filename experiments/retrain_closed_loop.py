@@ -1,0 +1,109 @@
+"""Retrain DTRT's human branch on impedance + closed-loop (DTRT in the loop) recordings of the same scenes and
+compare it with the impedance-only branch, open loop on held-out impedance episodes and on closed-loop
+episodes of held-out scenes (`training.phrc.closed_loop_dataset`: no test scene is trained on).
+
+    dtrt phrc record --dtrt checkpoints/dtrt_phrc --out data/phrc_closed_loop.npz --avoid 300
+    python experiments/retrain_closed_loop.py          # -> runs/phrc_cl/human, results/phrc_closed_loop.md|json
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import platform
+from pathlib import Path
+
+import jax
+
+from dtrt_jax import config as C
+from dtrt_jax.data import phrc, phrc_windows, windows
+from dtrt_jax.fileio import enable_compilation_cache, write_text
+from dtrt_jax.training import evaluate, predictor, train
+from dtrt_jax.training import phrc as tp
+
+
+def errors(directory, w) -> dict:
+    fns, params, _ = predictor.load_params(directory)
+    e = evaluate.prediction_errors(evaluate.make_prediction_eval(fns, 20), params, w, jax.random.key(0))
+    return {k: e[k] for k in ("ml_ade_mm", "ml_fde_mm", "min_ade_mm", "min_fde_mm", "n_windows")}
+
+
+def episode_windows(rec, eps, cfg: C.PHRCWindowConfig):
+    pos = [phrc_windows._episode_arrays(rec, int(i))[0] for i in eps]
+    ext = [phrc_windows._episode_arrays(rec, int(i))[1] for i in eps]
+    seq = windows.subsample(pos, ext, 1, (0,))
+    return windows.test_windows(
+        windows.Sequences(*(jax.numpy.asarray(a) for a in seq)), cfg.window_config(), 0.01
+    )
+
+
+def main(argv=None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--impedance", default="data/phrc_impedance.npz")
+    ap.add_argument("--closed-loop", default="data/phrc_closed_loop.npz")
+    ap.add_argument("--baseline", default="checkpoints/dtrt_phrc/human")
+    ap.add_argument("--out", default="runs/phrc_cl/human")
+    ap.add_argument("--results", default="results")
+    a = ap.parse_args(argv)
+    enable_compilation_cache()
+    cfg = C.PHRCTrainConfig()
+    rec_imp, rec_cl = phrc.load(a.impedance), phrc.load(a.closed_loop)
+    ds, cl_test = tp.closed_loop_dataset(rec_imp, rec_cl, cfg.window)
+    model, model_cfg, _ = tp.run_spec("human", cfg)
+    info = {"impedance": a.impedance, "closed_loop": a.closed_loop, "test_episodes": ds.test_traj.tolist()}
+    # the same number of gradient steps as the impedance-only branch (twice the episodes: half the epochs)
+    base_spe = (
+        tp.phrc_windows.make_dataset(rec_imp, "human", cfg.window).n_train_sequences // cfg.train.batch_size
+    )
+    spe = ds.n_train_sequences // cfg.train.batch_size
+    tcfg = dataclasses.replace(cfg.train, epochs=max(1, round(cfg.train.epochs * base_spe / spe)))
+    r = train.train(model, model_cfg, tcfg, ds, a.out, data_info=info)
+    w_cl = episode_windows(rec_cl, cl_test, cfg.window)
+    report = {
+        "protocol": "human branch, 12-step most-likely / best-of-20 ADE/FDE (mm) on the held-out scenes: "
+        "impedance-control episodes (Table II's) and DTRT-in-the-loop episodes of the same scenes",
+        "train": {
+            "steps": r.steps,
+            "epochs": tcfg.epochs,
+            "seconds": r.seconds,
+            "n_train_sequences": ds.n_train_sequences,
+        },
+        "impedance_only": {
+            "on_impedance": errors(a.baseline, ds.test),
+            "on_closed_loop": errors(a.baseline, w_cl),
+        },
+        "impedance_plus_closed_loop": {
+            "on_impedance": errors(a.out, ds.test),
+            "on_closed_loop": errors(a.out, w_cl),
+        },
+        "config": dataclasses.asdict(cfg),
+        "device": str(jax.devices()[0]),
+        "platform": platform.platform(),
+    }
+    write_text(Path(a.results) / "phrc_closed_loop.json", json.dumps(report, indent=2))
+    lines = [
+        "# Human branch: impedance-only vs impedance + closed-loop training data",
+        "",
+        report["protocol"] + f"; device {report['device']}.",
+        "",
+        "| trained on | test: impedance ML ADE/FDE | best-of-20 | test: DTRT in the loop ML ADE/FDE | best-of-20 |",
+        "| --- | --- | --- | --- | --- |",
+    ]
+    for name, key in (
+        ("impedance recordings", "impedance_only"),
+        ("+ closed-loop recordings", "impedance_plus_closed_loop"),
+    ):
+        i, c = report[key]["on_impedance"], report[key]["on_closed_loop"]
+        lines.append(
+            f"| {name} | {i['ml_ade_mm']:.3f} / {i['ml_fde_mm']:.3f} | {i['min_ade_mm']:.3f} / {i['min_fde_mm']:.3f} | "
+            f"{c['ml_ade_mm']:.3f} / {c['ml_fde_mm']:.3f} | {c['min_ade_mm']:.3f} / {c['min_fde_mm']:.3f} |"
+        )
+    md = "\n".join(lines) + "\n"
+    write_text(Path(a.results) / "phrc_closed_loop.md", md)
+    print(md)
+    return report
+
+
+if __name__ == "__main__":
+    main()
