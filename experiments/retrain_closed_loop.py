@@ -4,6 +4,9 @@ episodes of held-out scenes (`training.phrc.closed_loop_dataset`: no test scene 
 
     dtrt phrc record --dtrt checkpoints/dtrt_phrc --out data/phrc_closed_loop.npz --avoid 300
     python experiments/retrain_closed_loop.py          # -> runs/phrc_cl/human, results/phrc_closed_loop.md|json
+
+The shipped checkpoints/dtrt_phrc/human is this retrained branch; the impedance-only one it was compared
+with is checkpoints/dtrt_phrc_impedance_only_human.
 """
 
 from __future__ import annotations
@@ -42,7 +45,7 @@ def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--impedance", default="data/phrc_impedance.npz")
     ap.add_argument("--closed-loop", default="data/phrc_closed_loop.npz")
-    ap.add_argument("--baseline", default="checkpoints/dtrt_phrc/human")
+    ap.add_argument("--baseline", default="checkpoints/dtrt_phrc_impedance_only_human")
     ap.add_argument("--out", default="runs/phrc_cl/human")
     ap.add_argument("--results", default="results")
     a = ap.parse_args(argv)

@@ -280,6 +280,8 @@ def main(argv=None) -> dict:
         "data": a.data,
         "window": vars(cfg) if hasattr(cfg, "__dict__") else str(cfg),
         "test_episodes": test_avoid.tolist(),
+        "checkpoint": str(d_h),
+        "checkpoint_data": {k: v for k, v in meta_h.get("data", {}).items() if k != "test_episodes"},
         "one_step": rows,
         "latency_ms": lat,
         "dtrt_full_horizon": horizon,
@@ -335,6 +337,12 @@ def markdown(r: dict) -> str:
         f"DTRT human branch, full horizon ({r['window']['t_fut'] if isinstance(r['window'], dict) else 12} steps) "
         f"on the same episodes' {h['n_windows']} non-overlapping windows: most-likely ADE/FDE "
         f"{h['ml_ade_mm']:.3f}/{h['ml_fde_mm']:.3f} mm, best-of-20 {h['min_ade_mm']:.3f}/{h['min_fde_mm']:.3f} mm.",
+    ]
+    data = r.get("checkpoint_data", {})
+    trained = ", ".join(str(data[k]) for k in ("file", "impedance", "closed_loop") if k in data)
+    lines += [
+        "",
+        f"DTRT checkpoint: `{r.get('checkpoint', '')}` (trained on {trained or 'see its meta.json'}).",
     ]
     if r["notes"]:
         lines += ["", "Notes: " + "; ".join(r["notes"])]
