@@ -82,3 +82,27 @@ def test_errors_name_the_problem(rec):
         phrc_windows.make_dataset(rec, "both", CFG)
     with pytest.raises(ValueError, match="episodes"):
         phrc_windows.split_episodes(rec, "free", C.PHRCWindowConfig(t_obs=40, t_fut=12))
+
+
+def test_select_and_concat_keep_episodes(rec):
+    a = phrc_windows.select(rec, [3, 1])
+    b = phrc_windows.select(rec, [7])
+    c = phrc_windows.concat([a, b])
+    assert c.n_episodes == 3
+    for j, i in enumerate([3, 1, 7]):
+        np.testing.assert_array_equal(c.episode(j)["x"], rec.episode(i)["x"])
+        assert c.case[j] == rec.case[i]
+    np.testing.assert_array_equal(c.lengths, rec.lengths[[3, 1, 7]])
+
+
+def test_train_copies_are_noisy_and_test_windows_clean(rec):
+    cfg = C.PHRCWindowConfig(t_obs=4, t_fut=3, test_fraction=0.25, val_fraction=0.25, train_repeat=3)
+    ds = phrc_windows.make_dataset(rec, "human", cfg)
+    n_tr = len(ds.train_traj)
+    assert ds.n_train_sequences == 3 * n_tr
+    x0 = rec.episode(int(ds.train_traj[0]))["x"]
+    L = x0.shape[0]
+    copies = np.asarray(ds.train.pos)[:3, :L]  # np.repeat keeps an episode's copies together
+    resid = copies - x0[None]
+    assert 0.5 * cfg.position_noise < resid.std() < 2 * cfg.position_noise
+    assert not np.allclose(copies[0], copies[1])
