@@ -191,7 +191,7 @@ def markdown(r: dict) -> str:
         f"{i['guided_share']:.1%}, DTRT {d['guided_share']:.1%}. Success (goal, no contact): impedance "
         f"{i['success']:.1%}, DTRT {d['success']:.1%}.",
         "",
-        "Human branch (trained on impedance recordings), open loop on each set:",
+        f"Human branch of `{r['checkpoint']}/human` (as trained when this ran), open loop on each set:",
         "",
         "| episodes | one-step e_avg mm | one-step e_max mm | 12-step ML ADE mm | ML FDE mm |",
         "| --- | --- | --- | --- | --- |",
