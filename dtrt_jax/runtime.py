@@ -3,6 +3,7 @@
     rt, params = load_runtime("checkpoints/dtrt_phrc")            # both branches + DCGT parameters
     state = rt.init(x0)                                            # at rest at x0 (3,) m
     state, out = rt.step(params, state, x, xd, f_h)                # jax.jit(rt.step); one call per sample
+                        # (jit compiles twice: for init's uncommitted state and for the returned one)
     robot.command(out.x_cmd)                                       # commanded position for t + dt
 
 Per call (sample k at t_k, Δt = 1/control_hz = 10 ms):

@@ -42,7 +42,7 @@ def bench(rt, params, n: int, numpy_inputs: bool) -> dict:
     xs_in = [conv(v) for v in xs]
     fs_in = [conv(v) for v in fs]
     xd_in = conv(xd)
-    for k in range(20):  # compile + warm-up
+    for k in range(20):  # compile (init's state, then a returned, device-committed one) + warm-up
         state, out = step(params, state, xs_in[k], xd_in, fs_in[k])
     jax.block_until_ready(out)
     times, pred = [], []

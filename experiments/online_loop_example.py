@@ -55,8 +55,11 @@ def main(argv=None) -> None:
     step = jax.jit(rt.step)
     robot = FakeRobot([0.45, -0.40, 0.25], rt.dt)
     state = rt.init(robot.read()[0])
-    # compile once before the loop starts (a real controller does this before enabling the robot)
-    jax.block_until_ready(step(params, state, *robot.read()))
+    # compile before the loop starts (a real controller does this before enabling the robot): two chained
+    # calls, because the state returned by a call is committed to the device while init's is not, which is
+    # a second entry in jit's cache
+    s_warm, _ = step(params, state, *robot.read())
+    jax.block_until_ready(step(params, s_warm, *robot.read()))
     n = int(round(a.seconds / rt.dt))
     lat, overruns = [], 0
     t_next = time.perf_counter()
@@ -78,6 +81,7 @@ def main(argv=None) -> None:
             time.sleep(slack)
         else:
             overruns += 1
+            t_next = time.perf_counter()  # skip the lost time instead of trying to catch up
     lat = np.asarray(lat) * 1e3
     print(
         f"{n} calls at {1 / rt.dt:.0f} Hz on {jax.devices()[0]}: runtime.step median {np.median(lat):.3f} ms, "
