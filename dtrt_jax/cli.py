@@ -27,7 +27,9 @@ def _console():
 
 
 def _fail(msg: str) -> None:
-    _console().print(f"[bold red]error:[/] {msg}")
+    # soft_wrap: the message (paths, field names) stays one line for grep and copy-paste; rich would
+    # otherwise break it at the console width (80 columns when output is not a terminal).
+    _console().print(f"[bold red]error:[/] {msg}", soft_wrap=True)
     raise SystemExit(2)
 
 
