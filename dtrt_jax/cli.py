@@ -125,18 +125,35 @@ class Data:
 
 @dataclasses.dataclass(frozen=True)
 class Demo:
-    """Quick end-to-end demo on built-in defaults (CPU, a few minutes): writes results/demo/."""
+    """Quick end-to-end demo on built-in defaults (CPU, a few minutes): Traj100k prediction with the shipped
+    DTRT, then a short pHRC loop (DTRT under DCGT vs impedance control); writes results/demo/."""
 
     out: Path = Path("results/demo")
     n: int = 3000
     """trajectories in the demo's generated set"""
     seed: int = 2026
-    """generator seed (the shipped checkpoints were trained on seed 0)"""
+    """generator seed (the shipped checkpoints were trained on seed 0); also the pHRC loop's scene seed"""
+    phrc_scenes: int = 3
+    """random avoid scenes of the pHRC loop stage (DTRT vs impedance control; 0 skips the stage)"""
+    phrc_duration: float = 10.0
+    """seconds per pHRC episode (the task takes ~7 s)"""
 
     def run(self) -> None:
         from dtrt_jax import demo
 
-        demo.run_demo(out=self.out, n=self.n, seed=self.seed, console=_console())
+        if self.phrc_scenes < 0 or self.phrc_duration <= 0:
+            _fail(
+                f"need --phrc-scenes >= 0 and --phrc-duration > 0, got {self.phrc_scenes}, {self.phrc_duration} s"
+            )
+            sys.exit(2)
+        demo.run_demo(
+            out=self.out,
+            n=self.n,
+            seed=self.seed,
+            console=_console(),
+            phrc_scenes=self.phrc_scenes,
+            phrc_duration=self.phrc_duration,
+        )
 
 
 # --------------------------------------------------------------------------------------------------------

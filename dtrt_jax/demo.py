@@ -3,13 +3,22 @@
 1. generates a small Traj100k-style set (a seed the shipped models were not trained on),
 2. prints its statistics and the reference predictors' errors,
 3. evaluates the shipped DTRT checkpoint (``checkpoints/dtrt_traj100k``) on its test windows, when present,
-4. writes ``stats.json``, ``trajectories.png`` and ``predictions.png`` to the output folder.
+4. plots sample trajectories,
+5. pHRC loop: runs a few random avoid scenes (obstacle on the task's path, the simulated human guiding the
+   arm around it) closed loop in the UR5 simulator on the CPU (C MuJoCo physics, `sim/cpu.py`) with the
+   shipped DTRT under DCGT (``checkpoints/dtrt_phrc``) and with plain impedance control, the same scenes
+   for both (scene i from ``fold_in(key(seed), i)``; the pHRC recordings used seed 0), and reports θ,
+   I_ASST, μ, W, success and collisions per method as mean ± 95% CI (`phrc_eval`), when the checkpoint is
+   present,
+6. writes ``stats.json``, ``trajectories.png``, ``predictions.png``, ``phrc_metrics.md|csv|json`` and
+   ``phrc_loop.png`` (paths around the obstacle and forces over time, DTRT vs impedance) to the output folder.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
+import os
 import time
 from pathlib import Path
 
@@ -19,7 +28,19 @@ from dtrt_jax.fileio import enable_compilation_cache, write_text
 SHIPPED = Path(__file__).resolve().parent.parent / "checkpoints"
 
 
-def run_demo(out: Path, n: int, seed: int, console, checkpoints: Path = SHIPPED) -> dict:
+PHRC_METHODS = ("impedance", "dtrt")
+"""the methods of the demo's pHRC stage (the full comparison: experiments/phrc_metrics.py)"""
+
+
+def run_demo(
+    out: Path,
+    n: int,
+    seed: int,
+    console,
+    checkpoints: Path = SHIPPED,
+    phrc_scenes: int = 3,
+    phrc_duration: float = 10.0,
+) -> dict:
     import jax
     import numpy as np
     from rich.table import Table
@@ -35,13 +56,13 @@ def run_demo(out: Path, n: int, seed: int, console, checkpoints: Path = SHIPPED)
 
     t0 = time.perf_counter()
     gen = dataclasses.replace(C.Traj100kGeneratorConfig(), n=n, seed=seed)
-    console.print(f"[bold]1/4[/] generating {n} Traj100k-style trajectories (seed {seed})")
+    console.print(f"[bold]1/5[/] generating {n} Traj100k-style trajectories (seed {seed})")
     ts = traj100k.generate(gen)
     traj100k.save(out / "traj100k_demo.npz", ts)
     times["generate_s"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    console.print("[bold]2/4[/] statistics and reference predictors (RT protocol, 10 Hz, 8 -> 12)")
+    console.print("[bold]2/5[/] statistics and reference predictors (RT protocol, 10 Hz, 8 -> 12)")
     report = evaluate.data_report(ts, C.WindowConfig())
     console.print(evaluate.format_data_report(report, title="(demo set)"))
     times["stats_s"] = time.perf_counter() - t0
@@ -49,7 +70,7 @@ def run_demo(out: Path, n: int, seed: int, console, checkpoints: Path = SHIPPED)
     t0 = time.perf_counter()
     ck = Path(checkpoints) / "dtrt_traj100k"
     if (ck / "meta.json").exists():
-        console.print(f"[bold]3/4[/] evaluating the shipped DTRT checkpoint {ck}")
+        console.print(f"[bold]3/5[/] evaluating the shipped DTRT checkpoint {ck}")
         r = evaluate.evaluate_checkpoint(ck, ts)
         report["dtrt"] = r
         table = Table(title=f"DTRT (shipped) on the demo set: {r['n_windows']} test windows")
@@ -68,16 +89,95 @@ def run_demo(out: Path, n: int, seed: int, console, checkpoints: Path = SHIPPED)
         samples = np.asarray(fns.sample(params, w.history(), jax.random.key(0), 20))
         plots.plot_prediction_grid(w, ml, samples, out / "predictions.png", title="DTRT on demo test windows")
     else:
-        console.print(f"[bold]3/4[/] no shipped checkpoint at {ck}: skipping the model evaluation")
+        console.print(f"[bold]3/5[/] no shipped checkpoint at {ck}: skipping the model evaluation")
     times["model_s"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    console.print("[bold]4/4[/] plotting sample trajectories")
+    console.print("[bold]4/5[/] plotting sample trajectories")
     fig = plots.plot_trajectories(ts, out / "trajectories.png")
     times["plot_s"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    phrc_files = []
+    ck = Path(checkpoints) / "dtrt_phrc"
+    missing = [str(ck / b / "meta.json") for b in ("robot", "human") if not (ck / b / "meta.json").exists()]
+    if not missing and phrc_scenes > 0:
+        console.print(
+            f"[bold]5/5[/] pHRC loop: {phrc_scenes} avoid scene(s) x {phrc_duration:g} s, DTRT ({ck}) under "
+            "DCGT vs impedance control, C MuJoCo physics on the CPU"
+        )
+        report["phrc_loop"], phrc_files = _phrc_loop(out, ck, phrc_scenes, phrc_duration, seed, console)
+    else:
+        reason = f"no shipped DTRT pHRC checkpoint: {', '.join(missing)} not found" if missing else "0 scenes"
+        console.print(f"[bold]5/5[/] pHRC loop skipped ({reason})")
+    times["phrc_loop_s"] = time.perf_counter() - t0
 
     report["stage_times_s"] = times
     report["generator_config"] = dataclasses.asdict(gen)
     write_text(out / "stats.json", json.dumps(report, indent=2))
-    console.print(f"wrote {out / 'stats.json'}, {fig}, {out / 'traj100k_demo.npz'}")
+    files = [out / "stats.json", fig, out / "traj100k_demo.npz", *phrc_files]
+    if "dtrt" in report:
+        files.insert(2, out / "predictions.png")
+    console.print("wrote " + ", ".join(str(f) for f in files))
     return report
+
+
+def _phrc_loop(out: Path, dtrt_dir: Path, n_scenes: int, duration: float, seed: int, console):
+    """The pHRC stage: `PHRC_METHODS` on the same ``n_scenes`` avoid scenes -> (report dict, files)."""
+    import jax
+    from rich.markup import escape
+    from rich.table import Table
+
+    from dtrt_jax import methods as M
+    from dtrt_jax import phrc_eval as E
+
+    if duration <= 0:
+        raise ValueError(f"pHRC duration must be > 0 s, got {duration}")
+    keys = E.scene_keys(seed, n_scenes)
+    results, scenes, per_episode = {}, {}, {}
+    for name in PHRC_METHODS:
+        method = M.make_method(name, seed=seed, dtrt_dir=dtrt_dir)
+        sim_cfg = M.sim_config(name, C.SimConfig(duration=duration, record_series=True))
+        t0 = time.perf_counter()
+        ep = E.run_avoid(E.make_runner(sim_cfg, method, "cpu"), keys)  # includes the controller's compile
+        secs = time.perf_counter() - t0
+        per = E.episode_metrics(ep, 1.0 / sim_cfg.control_hz)
+        per_episode[name] = {k: v.tolist() for k, v in per.items()}
+        results[name] = {"episodes": n_scenes, "run_seconds": secs, "aggregate": E.aggregate(per)}
+        scenes[name] = E.scene_record(name, ep, 0)
+        console.print(f"  {M.LABELS[name]}: {n_scenes} episode(s) in {secs:.1f} s (compile included)")
+    meta = {
+        "what": "dtrt demo: short pHRC loop (DTRT under DCGT vs impedance) over random avoid scenes",
+        "n": n_scenes,
+        "seed": seed,
+        "duration": duration,
+        "backend": "cpu",
+        "physics": "C MuJoCo (sim/cpu.py)",
+        "machine": {"device": f"CPU ({os.cpu_count()} cores)", "backend": "cpu", "jax": jax.__version__},
+        "specs": {n: M.SPECS[n] for n in results},
+        "config": {
+            "sim": dataclasses.asdict(C.SimConfig(duration=duration)),
+            "metric": dataclasses.asdict(C.PHRCMetricConfig()),
+            "dcgt": dataclasses.asdict(C.DCGTConfig()),
+        },
+    }
+    # metrics as rows, methods as columns: fits an 80-column terminal with the CIs
+    table = Table(title=f"pHRC loop: {n_scenes} avoid scene(s) x {duration:g} s, mean ± 95% CI")
+    table.add_column("metric")
+    for name in PHRC_METHODS:
+        table.add_column(M.LABELS[name], justify="right")
+    table.add_column("DTRT paper (UR5)", justify="right")
+    for k, label in E.FIELDS:
+        table.add_row(
+            escape(label),
+            *(E.fmt(results[n]["aggregate"][k]) for n in PHRC_METHODS),
+            str(E.PAPER["dtrt"].get(k, "–")),
+        )
+    console.print(table)
+    files = E.write_tables(results, out, meta, title="pHRC loop of `dtrt demo` (simulation)")
+    try:
+        fig = E.plot_fig5(scenes, out / "phrc_loop.png", scene_label=f"scene 0 of seed {seed}")
+        files.append(fig)
+    except ImportError as e:
+        console.print(f"  figure skipped: {e}")
+    return {"meta": meta, "results": results, "per_episode": per_episode}, files

@@ -30,101 +30,23 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import os
 import platform
 import time
 from pathlib import Path
 
 import jax
-import jax.numpy as jnp
 import numpy as np
-from scipy import stats as sps
 
 from dtrt_jax import config as C
 from dtrt_jax import methods as M
-from dtrt_jax import metrics
-from dtrt_jax.fileio import enable_compilation_cache, save_npz, write_text
-from dtrt_jax.sim import rollout, scene
+from dtrt_jax import phrc_eval as E
+from dtrt_jax.fileio import enable_compilation_cache, save_npz
 
-PAPER = {
-    "franceschi": {"theta_deg": 91.9, "i_asst": -1.6, "mu_pct": 32.8},
-    "ma_cheng": {"theta_deg": 86.3, "i_asst": 0.8, "mu_pct": 40.8},
-    "dtrt": {"theta_deg": 76.4, "i_asst": 1.5, "mu_pct": 61.8, "w": 3.5},
-}
-"""the paper's pHRC metrics (DESIGN §9; W given for DTRT only)"""
-
-FIELDS = (
-    ("theta_deg", "θ [deg]"),
-    ("i_asst", "I_ASST [N]"),
-    ("mu_pct", "μ [%]"),
-    ("w", "W [J]"),
-    ("w_pos", "W⁺ [J]"),
-    ("n_collisions", "collisions / ep."),
-    ("collided", "collided [%]"),
-    ("success", "success [%]"),
-    ("goal_reached", "goal reached [%]"),
-    ("time_to_goal", "time to goal [s]"),
-    ("min_clearance", "min clearance [cm]"),
-)
-PERCENT = {"collided", "success", "goal_reached"}
-
-
-# --------------------------------------------------------------------------------------------------------
-# per-episode metrics and aggregation (pure numpy/jax: tested in tests/test_phrc_metrics_experiment.py)
-# --------------------------------------------------------------------------------------------------------
-
-
-def episode_metrics(ep: rollout.Episode, dt: float, mcfg: C.PHRCMetricConfig = C.PHRCMetricConfig()) -> dict:
-    """Batched numpy Episode (B, T, ...) -> dict of (B,) arrays (NaN where a metric is undefined)."""
-    s, o = ep.series, ep.outcome
-    summ = metrics.phrc_summary(
-        jnp.asarray(s.f_r),
-        jnp.asarray(s.f_h),
-        jnp.asarray(s.xd),
-        dt,
-        jnp.asarray(s.guiding),
-        mcfg.f_h_min,
-        mcfg.f_r_min,
-    )
-    out = {k: np.asarray(summ[k], np.float64) for k in ("theta_deg", "i_asst", "mu_pct", "n_valid")}
-    out["w"] = np.asarray(o.human_work, np.float64)
-    out["w_pos"] = np.asarray(o.human_work_pos, np.float64)
-    out["n_collisions"] = np.asarray(o.n_collisions, np.float64)
-    out["collided"] = np.asarray(o.collided, np.float64)
-    out["success"] = np.asarray(o.success, np.float64)
-    out["goal_reached"] = np.asarray(o.goal_reached, np.float64)
-    out["time_to_goal"] = np.where(o.goal_reached, np.asarray(o.time_to_goal, np.float64), np.nan)
-    clr = np.asarray(o.min_clearance, np.float64)
-    out["min_clearance"] = np.where(clr < 1e2, clr, np.nan)
-    out["guided_time"] = np.asarray(o.guided_time, np.float64)
-    return out
-
-
-def mean_ci(values: np.ndarray, level: float = 0.95) -> dict:
-    """Mean and half-width of the Student-t confidence interval over the finite values: {mean, ci, n, std}."""
-    v = np.asarray(values, np.float64)
-    v = v[np.isfinite(v)]
-    n = int(v.size)
-    if n == 0:
-        return {"mean": float("nan"), "ci": float("nan"), "n": 0, "std": float("nan")}
-    mean = float(v.mean())
-    if n == 1:
-        return {"mean": mean, "ci": float("nan"), "n": 1, "std": float("nan")}
-    std = float(v.std(ddof=1))
-    half = float(sps.t.ppf(0.5 + level / 2.0, n - 1) * std / np.sqrt(n))
-    return {"mean": mean, "ci": half, "n": n, "std": std}
-
-
-def aggregate(per_episode: dict) -> dict:
-    """{field: mean_ci(...)} with the percentages and clearance (cm) scaled for reporting."""
-    out = {}
-    for k, _ in FIELDS:
-        v = per_episode[k]
-        scale = 100.0 if k in PERCENT or k == "min_clearance" else 1.0
-        r = mean_ci(v)
-        out[k] = {kk: (vv * scale if kk in ("mean", "ci", "std") else vv) for kk, vv in r.items()}
-    return out
+# the per-episode metrics, aggregation, table writer and figure live in the package (`dtrt demo` uses them)
+PAPER, FIELDS, PERCENT = E.PAPER, E.FIELDS, E.PERCENT
+episode_metrics, mean_ci, aggregate, _fmt = E.episode_metrics, E.mean_ci, E.aggregate, E.fmt
+_pred_series, write_tables = E.pred_series, E.write_tables
 
 
 # --------------------------------------------------------------------------------------------------------
@@ -140,35 +62,11 @@ def _scene_path(out: Path, name: str, seed: int) -> Path:
     return out / "phrc_metrics_chunks" / f"{name}_s{seed}_scene.npz"
 
 
-def _make_runner(sim_cfg: C.SimConfig, method: M.Method, backend: str):
-    if backend == "cpu":
-        from dtrt_jax.sim import cpu as sim_cpu
-
-        run = sim_cpu.make_runner(sim_cfg, method.controller)
-        return lambda keys, case, wh: run(keys, method.params, case, wh)
-    sim = rollout.make_simulator(sim_cfg, method.controller)
-    batched = rollout.batched(sim)
-    return lambda keys, case, wh: jax.tree.map(np.asarray, batched(keys, method.params, case, wh))
-
-
-def _pred_series(name: str, aux) -> np.ndarray:
-    """The recorded predictions of one episode as (T, F, 3) positions (F = 1 for one-step estimators)."""
-    if name in ("cremer",):
-        return np.asarray(aux)[:, None, :]
-    if name == "ma_cheng":
-        return np.asarray(aux[0])[:, None, :]
-    if name == "franceschi":
-        return np.asarray(aux)
-    if name == "dtrt":
-        return np.asarray(aux[1])  # the human branch's forecast
-    return np.zeros((np.asarray(aux).shape[0] if np.ndim(aux) else 0, 0, 3))
-
-
 def run_method(name: str, args, out: Path, log=print, t_start: float | None = None) -> list[Path]:
     method = M.make_method(name, seed=args.seed, **_dirs(args))
     sim_cfg = M.sim_config(name, C.SimConfig(duration=args.duration, record_series=True))
     dt = 1.0 / sim_cfg.control_hz
-    keys_all = jax.vmap(lambda i: jax.random.fold_in(jax.random.key(args.seed), i))(jnp.arange(args.n))
+    keys_all = E.scene_keys(args.seed, args.n)
     runner = None
     paths = []
     for start in range(0, args.n, args.chunk):
@@ -180,27 +78,17 @@ def run_method(name: str, args, out: Path, log=print, t_start: float | None = No
             log(f"{name}: deadline reached before episode {start}; re-run to resume")
             break
         if runner is None:
-            runner = _make_runner(sim_cfg, method, args.backend)
+            runner = E.make_runner(sim_cfg, method, args.backend)
         stop = min(start + args.chunk, args.n)
         idx = np.arange(start, start + args.chunk) % args.n  # pad the last chunk: one compiled shape
         t0 = time.perf_counter()
-        ep = runner(
-            keys_all[idx], jnp.full((idx.size,), scene.CASE_AVOID, jnp.int32), jnp.ones((idx.size,), bool)
-        )
+        ep = E.run_avoid(runner, keys_all[idx])
         secs = time.perf_counter() - t0
         keep = stop - start
         per = {k: v[:keep] for k, v in episode_metrics(ep, dt).items()}
         save_npz(path, index=np.arange(start, stop), seconds=np.asarray(secs), **per)
         if start == 0:
-            s = jax.tree.map(lambda a: a[0], ep.series)
-            sc = jax.tree.map(lambda a: np.asarray(a[0]), ep.scene)
-            save_npz(
-                _scene_path(out, name, args.seed),
-                t=s.t, x=s.x, f_h=s.f_h, f_r=s.f_r, kappa=s.kappa, x_ref=s.x_ref, guiding=s.guiding,
-                pred=_pred_series(name, s.aux).astype(np.float32),
-                obstacle_pos=sc.obstacles.pos, obstacle_top=sc.obstacles.top, obstacle_radius=sc.obstacles.radius,
-                obstacle_active=sc.obstacles.active, start=sc.task.start, goal=sc.task.goal,
-            )  # fmt: skip
+            save_npz(_scene_path(out, name, args.seed), **E.scene_record(name, ep, 0))
         log(f"{name}: episodes {start}-{stop - 1} in {secs:.1f} s -> {path}")
     return paths
 
@@ -230,77 +118,13 @@ def load_chunks(out: Path, name: str, seed: int) -> dict | None:
 
 
 # --------------------------------------------------------------------------------------------------------
-# tables and figure
+# figure
 # --------------------------------------------------------------------------------------------------------
 
 
-def _fmt(r: dict) -> str:
-    if r["n"] == 0 or not np.isfinite(r["mean"]):
-        return "–"
-    if not np.isfinite(r["ci"]):
-        return f"{r['mean']:.2f}"
-    return f"{r['mean']:.2f} ± {r['ci']:.2f}"
-
-
-def write_tables(results: dict, out: Path, meta: dict) -> list[Path]:
-    names = [n for n in M.METHODS if n in results]
-    head = "| method | episodes | " + " | ".join(lbl for _, lbl in FIELDS) + " |"
-    lines = [
-        "# pHRC assistance metrics (simulation)",
-        "",
-        f"Randomised avoid episodes per method: {meta['n']} (seed {meta['seed']}, {meta['duration']} s each), the same "
-        f"scenes for every method; {meta['machine']['device']} ({meta['machine']['backend']}, backend "
-        f"{meta['backend']}). Mean ± 95% CI (Student t) over the episodes where the metric is defined. θ, I_ASST, μ "
-        "over the human-guided samples with |f_h| > 1 N and |f_r| > 0.1 N; W over the whole episode (applied "
-        "force). Cremer and Ma & Cheng run with the simulated human guiding full time (their robot has no task "
-        "of its own), the others with the human guiding only while detouring.",
-        "",
-        head,
-        "|" + "---|" * (len(FIELDS) + 2),
-    ]
-    for n in names:
-        r = results[n]["aggregate"]
-        lines.append(
-            f"| {M.LABELS[n]} | {results[n]['episodes']} | "
-            + " | ".join(_fmt(r[k]) for k, _ in FIELDS)
-            + " |"
-        )
-    lines += [
-        "",
-        "Paper (real UR5, DESIGN §9):",
-        "",
-        "| method | θ [deg] | I_ASST [N] | μ [%] | W [J] |",
-        "|---|---|---|---|---|",
-    ]
-    for n, p in PAPER.items():
-        lines.append(
-            f"| {M.LABELS[n]} | {p['theta_deg']} | {p['i_asst']} | {p['mu_pct']} | {p.get('w', '–')} |"
-        )
-    lines += [
-        "",
-        "Frozen method specs: see `results/phrc_metrics.json` (`specs`) and `dtrt_jax/methods.py`.",
-        "",
-    ]
-    md = write_text(out / "phrc_metrics.md", "\n".join(lines))
-    rows = ["method,field,mean,ci95,n"]
-    for n in names:
-        for k, _ in FIELDS:
-            r = results[n]["aggregate"][k]
-            rows.append(f"{n},{k},{r['mean']:.6g},{r['ci']:.6g},{r['n']}")
-    csv = write_text(out / "phrc_metrics.csv", "\n".join(rows) + "\n")
-    js = write_text(
-        out / "phrc_metrics.json", json.dumps({"meta": meta, "paper": PAPER, "results": results}, indent=1)
-    )
-    return [md, csv, js]
-
-
 def plot_fig5(out: Path, seed: int, names: list[str]) -> Path | None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from dtrt_jax.plots import save_figure
+    """``out/fig5_phrc.png`` from the first scene of each method kept beside the chunks."""
+    import matplotlib  # noqa: F401  (ImportError before anything is read: main() reports it)
 
     scenes = {}
     for n in names:
@@ -308,71 +132,7 @@ def plot_fig5(out: Path, seed: int, names: list[str]) -> Path | None:
         if p.exists():
             with np.load(p, allow_pickle=False) as z:
                 scenes[n] = {k: z[k] for k in z.files}
-    if not scenes:
-        return None
-    fig = plt.figure(figsize=(16, 4 + 2.2 * len(scenes)))
-    gs = fig.add_gridspec(1 + len(scenes), 2, height_ratios=[2.2] + [1] * len(scenes))
-    ax_top, ax_side = fig.add_subplot(gs[0, 0]), fig.add_subplot(gs[0, 1])
-    colors = dict(zip(M.METHODS, plt.cm.tab10(np.arange(len(M.METHODS))), strict=True))
-    first = next(iter(scenes.values()))
-    for j in np.flatnonzero(first["obstacle_active"]):
-        pos, top, rad = first["obstacle_pos"][j], first["obstacle_top"][j], first["obstacle_radius"][j]
-        ax_top.add_patch(plt.Circle((pos[0], pos[1]), rad, color="0.6", alpha=0.6))
-        ax_side.add_patch(plt.Rectangle((pos[1] - rad, 0.0), 2 * rad, top, color="0.6", alpha=0.6))
-    for n, s in scenes.items():
-        c = colors[n]
-        x = s["x"]
-        ax_top.plot(x[:, 0], x[:, 1], color=c, lw=1.6, label=M.LABELS[n])
-        ax_side.plot(x[:, 1], x[:, 2], color=c, lw=1.6)
-        pred = s["pred"]
-        if pred.size:
-            every = 25
-            for k in range(0, pred.shape[0], every):
-                ax_side.plot(
-                    pred[k, :, 1],
-                    pred[k, :, 2],
-                    ".-" if pred.shape[1] > 1 else ".",
-                    color=c,
-                    ms=2,
-                    lw=0.8,
-                    alpha=0.7,
-                )
-    for ax in (ax_top, ax_side):
-        for name, mk in (("start", "o"), ("goal", "*")):
-            p = first[name]
-            ax.plot(*(p[[0, 1]] if ax is ax_top else p[[1, 2]]), mk, color="k", ms=9)
-    # the view is the paths' extent: a diverging estimate's predictions must not squash the paths
-    allx = np.concatenate([s["x"] for s in scenes.values()])
-    lo, hi = allx.min(0) - 0.1, allx.max(0) + 0.1
-    ax_top.set_xlim(lo[0], hi[0])
-    ax_top.set_ylim(lo[1], hi[1])
-    ax_side.set_xlim(lo[1], hi[1])
-    ax_side.set_ylim(min(lo[2], 0.0), hi[2])
-    ax_top.set(xlabel="x [m]", ylabel="y [m]", title="paths, top view (scene 0)")
-    ax_side.set(xlabel="y [m]", ylabel="z [m]", title="side view; dots: predictions every 0.25 s")
-    ax_top.legend(fontsize=8)
-    for i, (n, s) in enumerate(scenes.items()):
-        ax = fig.add_subplot(gs[1 + i, :])
-        t = s["t"]
-        ax.plot(t, np.linalg.norm(s["f_h"], axis=-1), lw=1.0, label="|f_h| measured")
-        ax.plot(t, np.linalg.norm(s["f_r"], axis=-1), lw=1.0, label="|f_r|")
-        ax.plot(
-            t,
-            np.sum(s["f_r"] * s["f_h"], -1) / np.maximum(np.linalg.norm(s["f_h"], axis=-1), 1e-6),
-            lw=1.0,
-            label="f_r·f_h/|f_h|",
-        )
-        if s["guiding"].any():
-            ax.fill_between(
-                t, 0, 1, where=s["guiding"], transform=ax.get_xaxis_transform(), alpha=0.1, color="g"
-            )
-        ax.set_ylabel("N")
-        ax.set_title(M.LABELS[n], fontsize=9)
-        if i == 0:
-            ax.legend(fontsize=7, loc="upper right", ncol=3)
-    fig.axes[-1].set_xlabel("t [s]")
-    fig.tight_layout()
-    return save_figure(fig, out / "fig5_phrc.png")
+    return E.plot_fig5(scenes, out / "fig5_phrc.png")
 
 
 def main(argv=None) -> dict:
