@@ -614,7 +614,7 @@ class CremerConfig:
 
 @dataclasses.dataclass(frozen=True)
 class MaChengConfig:
-    """"Ma & Cheng (reconstructed)" (DESIGN §5.3): MC-dropout Bayesian MLP over a 0.1 s window of
+    """ "Ma & Cheng (reconstructed)" (DESIGN §5.3): MC-dropout Bayesian MLP over a 0.1 s window of
     [x, xd, f_h] predicting the next-step displacement with a predictive variance, confidence
     c = exp(-tr Sigma / sigma_c^2), full-time human guidance M xdd + D xd = f_h + c K_r (x_hat_{t+1} - x)."""
 
