@@ -141,23 +141,9 @@ def make_runner(
         dq = jnp.clip(q_ik - q_c, -step_limit, step_limit)
         dq = jnp.clip(q_c + dq, jnt_lo, jnt_hi) - q_c
         at_goal = jnp.sum((obs.x - sc.task.goal) ** 2) < tol**2
-        rec = rollout.Series(
-            t=obs.t,
-            x=obs.x,
-            xd=obs.xd,
-            f_h=obs.f_h,
-            f_h_true=f_true,
-            f_r=cmd.f_r,
-            kappa=jnp.asarray(cmd.kappa, jnp.float32),
-            x_ref=cmd.x_ref,
-            x_cmd=cmd.x_cmd,
-            x_h=x_h,
-            q=obs.q,
-            qd=obs.qd,
-            guiding=guiding,
-            clearance=jnp.zeros((), jnp.float32),  # filled in from the physics steps
-            contact=jnp.zeros((), bool),
-            aux=cmd.aux,
+        # clearance and contact are filled in from the physics steps
+        rec = rollout.tick_series(
+            obs, cmd, f_true, x_h, guiding, jnp.zeros((), jnp.float32), jnp.zeros((), bool)
         )
         return cstate, hstate, q_c, dq, f_true, at_goal, rec
 

@@ -71,6 +71,29 @@ class Series(NamedTuple):
     aux: Any
 
 
+def tick_series(obs, cmd, f_true, x_h, guiding, clearance, contact) -> Series:
+    """One 100 Hz tick's record from the observation, the controller's command, the applied human force
+    f_true (3,) N, the human's hand x_h (3,) m, its guiding label, and the tick's clearance () m / contact."""
+    return Series(
+        t=obs.t,
+        x=obs.x,
+        xd=obs.xd,
+        f_h=obs.f_h,
+        f_h_true=f_true,
+        f_r=cmd.f_r,
+        kappa=jnp.asarray(cmd.kappa, jnp.float32),
+        x_ref=cmd.x_ref,
+        x_cmd=cmd.x_cmd,
+        x_h=x_h,
+        q=obs.q,
+        qd=obs.qd,
+        guiding=guiding,
+        clearance=clearance,
+        contact=contact,
+        aux=cmd.aux,
+    )
+
+
 class Outcome(NamedTuple):
     """Per-episode results: goal_reached () bool; time_to_goal () s (1e6 if never); final_error () m;
     min_clearance () m (1e3 with no active obstacle); n_collisions () int32 (contact onsets at 500 Hz);
@@ -249,24 +272,7 @@ def make_simulator(
             acc = (min_c, n_col, n_contact, prev, reached | at_goal, t_goal, human_acc)
             rec = None
             if cfg.record_series:
-                rec = Series(
-                    t=obs.t,
-                    x=obs.x,
-                    xd=obs.xd,
-                    f_h=obs.f_h,
-                    f_h_true=f_true,
-                    f_r=cmd.f_r,
-                    kappa=jnp.asarray(cmd.kappa, jnp.float32),
-                    x_ref=cmd.x_ref,
-                    x_cmd=cmd.x_cmd,
-                    x_h=x_h,
-                    q=obs.q,
-                    qd=obs.qd,
-                    guiding=guiding,
-                    clearance=jnp.min(clr),
-                    contact=jnp.any(clr < 0.0),
-                    aux=cmd.aux,
-                )
+                rec = tick_series(obs, cmd, f_true, x_h, guiding, jnp.min(clr), jnp.any(clr < 0.0))
             return (d, cstate, hstate, q_c + dq, acc), rec
 
         def period(carry, p):
