@@ -446,8 +446,11 @@ class Train:
     window: C.WindowConfig = C.WindowConfig()
     resume: bool = True
     """continue from --out's last checkpoint if its configuration matches"""
+    devices: int = 0
+    """data-parallel over the first N devices JAX sees (0: all); --train.batch-size must be a multiple of N"""
 
     def run(self) -> None:
+        from dtrt_jax import parallel
         from dtrt_jax.data import traj100k
         from dtrt_jax.fileio import enable_compilation_cache
         from dtrt_jax.training import evaluate, train
@@ -459,12 +462,17 @@ class Train:
         if model_cfg is None or self.model not in registry.MODELS:
             _fail(f"unknown model {self.model!r}; known: {sorted(registry.MODELS)}")
         train_cfg = registry.resolve_train_config(self.model, self.train)  # "auto": the published optimiser
+        try:
+            mesh = parallel.make_mesh(self.devices)
+            parallel.check_divisible(train_cfg.batch_size, mesh, "TrainConfig.batch_size")
+        except ValueError as e:
+            _fail(str(e))
         ts = traj100k.load(self.data)
         ds = evaluate.dataset_from_file(ts, self.window)
         con = _console()
         con.print(
             f"{self.model}: {ds.n_train_sequences} training sequences, {ds.val.n} validation and {ds.test.n} "
-            f"test windows at {ds.rate_hz:g} Hz"
+            f"test windows at {ds.rate_hz:g} Hz, on {mesh.size} device(s)"
         )
         info = {"file": str(self.data), "source": ts.source, "n_trajectories": ts.n, "generator": ts.config}
         result = train.train(
@@ -476,6 +484,7 @@ class Train:
             data_info=info,
             resume=self.resume,
             progress=_train_progress(),
+            mesh=mesh,
         )
         best = result.best.get("metrics", {})
         con.print(

@@ -257,3 +257,21 @@ def test_checkpoint_written_on_another_platform_restores(tmp_path):
     _, got, _ = predictor.load_params(out)
     for a, b in zip(jax.tree.leaves(want), jax.tree.leaves(got), strict=True):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_cli_train_refuses_more_devices_than_exist(data, tmp_path, capsys):
+    path, _, _ = data
+    with pytest.raises(SystemExit):
+        cli.main(
+            [
+                "train",
+                "--data",
+                str(path),
+                "--out",
+                str(tmp_path / "r"),
+                "--devices",
+                str(len(jax.devices()) + 1),
+            ]
+        )
+    assert "asked for a mesh of" in capsys.readouterr().out
+    assert not (tmp_path / "r").exists()
