@@ -64,11 +64,10 @@ def _save_run(d: Path, label: str, arrays: dict, facts: dict) -> None:
     facts[label] = {"devices": checkpoint.read_meta(d)["devices"], "steps": meta["last"]["step"]}
 
 
-def case_step(out: Path) -> None:
-    """Three optimiser steps (``make_train_call``) of the tiny LSTM+FC baseline (the cheapest model to
-    compile; DTRT itself goes through train() in the slow case) on meshes of 1 and 4 devices, from the same
-    state and batches (synthetic windows of the real shapes), with facts about both programs; and random
-    draws over a batch split 4 ways against the unsplit draw (what keeps DTRT's sampled loss unchanged)."""
+def _tiny_lstm_problem(as_array):
+    """The shared problem of ``case_step`` and ``case_multiprocess``: 3 batches of 32 synthetic windows of the
+    real shapes (seeded), the tiny LSTM+FC model, its optimiser and an example batch for ``init``.
+    ``as_array`` (jnp.asarray or np.asarray) says where the batches live (device or host)."""
     from dtrt_jax.data import windows
     from dtrt_jax.models import registry
     from dtrt_jax.training import train
@@ -76,7 +75,7 @@ def case_step(out: Path) -> None:
 
     rng = np.random.default_rng(0)
     n, B = 3, 32
-    r = lambda *shape: jnp.asarray(rng.normal(0, 0.02, shape), jnp.float32)  # noqa: E731
+    r = lambda *shape: as_array(np.asarray(rng.normal(0, 0.02, shape), np.float32))  # noqa: E731
     batches = windows.Windows(
         r(n, B, 8, 3), r(n, B, 8, 3), r(n, B, 8, 3), r(n, B, 12, 3), r(n, B, 12, 3), r(n, B, 3), r(n, B, 8, 0)
     )
@@ -85,6 +84,17 @@ def case_step(out: Path) -> None:
     fns = registry.build("lstm_fc", TINY["lstm_fc"], stats, 8, 12, 0.1)
     tx = train.make_optimizer(C.TrainConfig(warmup_steps=1), 10, model="lstm_fc")
     example = jax.tree.map(lambda x: x[0, :2], batches)
+    return batches, fns, tx, example
+
+
+def case_step(out: Path) -> None:
+    """Three optimiser steps (``make_train_call``) of the tiny LSTM+FC baseline (the cheapest model to
+    compile; DTRT itself goes through train() in the slow case) on meshes of 1 and 4 devices, from the same
+    state and batches (synthetic windows of the real shapes), with facts about both programs; and random
+    draws over a batch split 4 ways against the unsplit draw (what keeps DTRT's sampled loss unchanged)."""
+    from dtrt_jax.training import train
+
+    batches, fns, tx, example = _tiny_lstm_problem(jnp.asarray)
     state0 = train.init_state(jax.jit(fns.init)(jax.random.key(0), example), tx)
     arrays, facts = {}, {}
     for n_dev in (1, 4):
@@ -223,24 +233,12 @@ def case_multiprocess(out: Path) -> None:
     parallel.initialize_distributed()
     assert jax.process_count() == 2 and jax.device_count() == 4 and jax.local_device_count() == 2
     from dtrt_jax.control import dcgt
-    from dtrt_jax.data import windows
-    from dtrt_jax.models import registry
     from dtrt_jax.training import train
-    from tests.test_baselines import TINY
 
     mesh = parallel.make_mesh()
     arrays = {}
-    rng = np.random.default_rng(0)  # every process builds the same host inputs
-    n, B = 3, 32
-    r = lambda *shape: np.asarray(rng.normal(0, 0.02, shape), np.float32)  # noqa: E731
-    batches = windows.Windows(
-        r(n, B, 8, 3), r(n, B, 8, 3), r(n, B, 8, 3), r(n, B, 12, 3), r(n, B, 12, 3), r(n, B, 3), r(n, B, 8, 0)
-    )
-    one = np.ones(9, np.float32)
-    stats = windows.FeatureStats(one * 0, one * 0.05, one[:3] * 0.05, one[:3] * 0, one[:3])
-    fns = registry.build("lstm_fc", TINY["lstm_fc"], stats, 8, 12, 0.1)
-    tx = train.make_optimizer(C.TrainConfig(warmup_steps=1), 10, model="lstm_fc")
-    example = jax.tree.map(lambda x: x[0, :2], batches)
+    # every process builds the same host inputs
+    batches, fns, tx, example = _tiny_lstm_problem(np.asarray)
     local = jax.local_devices()[0]
     with jax.default_device(local):
         state0 = train.init_state(jax.jit(fns.init)(jax.random.key(0), example), tx)
