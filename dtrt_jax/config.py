@@ -164,6 +164,14 @@ class DCGTConfig:
     solver: str = "diagonal"
     """CARE solver for the gains: "diagonal" (exact per-axis closed form, needs diagonal M, D, K, Q, R and
     both players acting through the same input) or "general" (batched structured doubling)"""
+    velocity_gain: float = 0.0
+    """K_v, N s/m: velocity tracking added to the robot's feedback, −2(1 − κ) K_v (ẋ − ẋ_ref): K_v when the
+    robot leads (κ = ½), ~0 while the human guides. Not in the paper (0, the default here, is its law); the
+    online estimator sets 1000 (`RuntimeConfig`): with forecasts re-anchored at the measured arm every
+    20 ms, the paper's velocity weight (Q 1e-4, K_d,r 4.3 N s/m) leaves the commanded velocity lagging the
+    forecast by M/D = 0.1 s, and a robot leading on its own forecasts overshoots the goal. The price: a
+    static reference away from the arm is approached with the slow time constant (D + K_d,r + K_v)/(K +
+    K_p,r) (4.5 s at κ = ½ and K_v = 1000)"""
 
     def __post_init__(self) -> None:
         for name in ("q_hh", "q_hr", "q_rh", "q_rr"):
@@ -171,6 +179,8 @@ class DCGTConfig:
                 raise ValueError(
                     f"DCGTConfig.{name}: needs 2*dof = {2 * self.dof} entries, got {len(getattr(self, name))}"
                 )
+        if not self.velocity_gain >= 0:
+            raise ValueError(f"DCGTConfig.velocity_gain must be >= 0 N s/m, got {self.velocity_gain}")
         for name in ("mass", "r_h", "r_r", "control_hz", "predictor_hz"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"DCGTConfig.{name}: must be > 0, got {getattr(self, name)}")
@@ -649,7 +659,10 @@ class RuntimeConfig:
     tick's own time, 0). The admittance step already carries the reference's local motion to t + dt, so 0
     is the neutral choice when the robot follows its own forecast; each extra tick makes the receding
     horizon run ahead of the forecast (the commanded speed grows by (lookahead + 2) / 2 per forecast)"""
-    dcgt: DCGTConfig = DCGTConfig()
+    dcgt: DCGTConfig = DCGTConfig(velocity_gain=1000.0)
+    """the paper's DCGT with velocity tracking K_v = 1000 N s/m when the robot leads
+    (``DCGTConfig.velocity_gain``: the forecasts set the reference's velocity, and the paper's K_d,r alone
+    lets the commanded motion lag them)"""
 
 
 @dataclasses.dataclass(frozen=True)

@@ -106,12 +106,19 @@ def make_method(
     dtrt_dir: str | Path = "checkpoints/dtrt_phrc",
     cremer_cfg: C.CremerConfig = C.CremerConfig(),
     impedance_cfg: C.ImpedanceConfig = C.ImpedanceConfig(),
-    dcgt_cfg: C.DCGTConfig = C.DCGTConfig(),
+    dcgt_cfg: C.DCGTConfig | None = None,
     runtime_cfg: C.RuntimeConfig = C.RuntimeConfig(),
     seed: int = 0,
 ) -> Method:
-    """The method's controller and params (loading its checkpoint where it has one)."""
+    """The method's controller and params (loading its checkpoint where it has one).
+
+    ``dcgt_cfg``: the DCGT of DTRT and Franceschi. By default DTRT uses the online estimator's
+    (``runtime_cfg.dcgt``: the paper's values plus velocity tracking, which its receding-horizon robot
+    reference needs) and Franceschi the paper's values (``DCGTConfig()``), as its controller was frozen: its
+    robot reference is the task's nominal path, not re-anchored forecasts."""
     check(name)
+    if dcgt_cfg is None:
+        dcgt_cfg = C.DCGTConfig() if name == "franceschi" else runtime_cfg.dcgt
     imp = impedance.params_from_config(impedance_cfg)
     spec = {"text": SPECS[name], "full_time_human": FULL_TIME_HUMAN[name]}
     if name == "impedance":

@@ -46,6 +46,7 @@ FIELDS = (
     ("mu_pct", "μ [%]"),
     ("w", "W [J]"),
     ("w_pos", "W⁺ [J]"),
+    ("fr_rough", "f_r roughness [N]"),
     ("n_collisions", "collisions / ep."),
     ("collided", "collided [%]"),
     ("success", "success [%]"),
@@ -79,6 +80,7 @@ def episode_metrics(ep: rollout.Episode, dt: float, mcfg: C.PHRCMetricConfig = C
     out = {k: np.asarray(summ[k], np.float64) for k in ("theta_deg", "i_asst", "mu_pct", "n_valid")}
     out["w"] = np.asarray(o.human_work, np.float64)
     out["w_pos"] = np.asarray(o.human_work_pos, np.float64)
+    out["fr_rough"] = force_roughness(np.asarray(s.f_r, np.float64))
     out["n_collisions"] = np.asarray(o.n_collisions, np.float64)
     out["collided"] = np.asarray(o.collided, np.float64)
     out["success"] = np.asarray(o.success, np.float64)
@@ -88,6 +90,14 @@ def episode_metrics(ep: rollout.Episode, dt: float, mcfg: C.PHRCMetricConfig = C
     out["min_clearance"] = np.where(clr < 1e2, clr, np.nan)  # 1e3 = no active obstacle
     out["guided_time"] = np.asarray(o.guided_time, np.float64)
     return out
+
+
+def force_roughness(f: np.ndarray) -> np.ndarray:
+    """RMS over an episode of the tick-to-tick change ‖f[t+1] − f[t]‖ of a (B, T, 3) force, N: (B,). A
+    smooth 100 Hz force of amplitude A at frequency ν gives ≈ 2πν·A·Δt/√2 (0.2 N for 30 N at 1 Hz); a force
+    alternating ±A every tick gives 2A."""
+    d = np.linalg.norm(np.diff(np.asarray(f, np.float64), axis=-2), axis=-1)
+    return np.sqrt(np.mean(d * d, axis=-1))
 
 
 def mean_ci(values: np.ndarray, level: float = 0.95) -> dict:

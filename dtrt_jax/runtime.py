@@ -16,14 +16,21 @@ Per call (sample k at t_k, Δt = 1/control_hz = 10 ms):
    (backward differences of x; ẋ is kept in the buffer for the caller's use but the models, trained on
    positions, derive their velocity from x as in training). Forecasts Ŷ_r, Ŷ_h: (T_fut, 3) absolute
    positions at the T_fut samples after the newest one; between forecasts the last one is kept;
-3. each branch's reference at this tick (DESIGN §6: "the latest forecast evaluated at that tick's time"):
-   with P = [x_{p-1}, x_p, Ŷ_1 .. Ŷ_F] (p the forecast's newest sample, P indexed from τ = -1) and
+3. each branch's reference at this tick (DESIGN §6: "the latest forecast evaluated at that tick's time",
+   velocity from the forecast's differences): the forecast trajectory Q = [x_p, Ŷ_1 .. Ŷ_F] (p the
+   forecast's newest sample: its anchor, the origin the branches predict from; Q indexed by τ = 0 .. F),
    τ = age + lookahead ticks (age = k − p, ``lookahead`` a config field, default 0: the forecast at the
-   tick's own time; the admittance step carries the reference's local motion to t + Δt), position P(τ), velocity (P(τ+1) − P(τ−1)) / 2Δt, acceleration (P(τ+1) − 2P(τ) + P(τ−1)) / Δt²
-   (τ clipped to the forecast);
+   tick's own time; the admittance step carries the reference's local motion to t + Δt), evaluated as the
+   quadratic through Q(c−1), Q(c), Q(c+1), c = clip(τ, 1, F − 1): position Q(τ), velocity
+   (Q(c+1) − Q(c−1)) / 2Δt + a (τ − c) Δt, acceleration a = (Q(c+1) − 2Q(c) + Q(c−1)) / Δt² (τ clipped to
+   [0, F]; at τ = 0 the velocity is the second-order forward difference (−3Q(0) + 4Q(1) − Q(2)) / 2Δt):
+   `control.admittance.forecast_reference`, which never reaches behind the anchor into the measured
+   history (its docstring says why);
 4. DCGT (`control.admittance.admittance_step`): κ(f_h), Y_ref = Q_κ⁻¹(Q_h Ŷ_h + Q_r Ŷ_r) (eq. 9), the game's
    gains (per-axis closed form by default; ``solver="general"``: the structured-doubling CARE solver),
-   f_r = −K_r Y + M ẍ_ref + D ẋ_ref, and the exact closed-loop step of the reference model to t + Δt.
+   f_r = −K_r Y + M ẍ_ref + D ẋ_ref with K_r the game's gains plus velocity tracking 2(1 − κ) K_v on
+   ẋ − ẋ_ref (``cfg.dcgt.velocity_gain``, 1000 N s/m here, 0 in the paper), and the exact closed-loop step
+   of the reference model to t + Δt.
 
 Output (`RuntimeOutput`): Ŷ_r, Ŷ_h (T_fut, 3) m; κ (); 1 − κ (); Y_ref (6,) = [x_ref, ẋ_ref] m, m/s; f_r (3,)
 N; x_cmd, xd_cmd (3,) the reference model's state at t + Δt (what the inner robot controller tracks);
@@ -53,8 +60,8 @@ class RuntimeState(NamedTuple):
     """() int32 samples seen so far"""
     age: jax.Array
     """() int32 samples since the forecasts' newest sample"""
-    prev: jax.Array
-    """(2, 3) [x_{p-1}, x_p] of the forecasts (τ = -1, 0)"""
+    anchor: jax.Array
+    """(3,) x_p: the forecasts' newest sample, their origin (τ = 0)"""
     y_r: jax.Array
     """(T_fut, 3) robot-branch forecast, absolute m"""
     y_h: jax.Array
@@ -117,16 +124,6 @@ def history_from_buffer(buf: jax.Array, t_obs: int, dt: float, n_extra: int) -> 
     )
 
 
-def reference_point(prev: jax.Array, forecast: jax.Array, tau: jax.Array, dt: float) -> dcgt.RefPoint:
-    """Position, velocity, acceleration of P = [prev (2, 3); forecast (F, 3)] at τ ticks after the forecast's
-    newest sample (P[0] is τ = -1), central differences; τ is clipped to [0, F - 1]."""
-    P = jnp.concatenate([prev, forecast], axis=0)
-    n = forecast.shape[0]
-    i = jnp.clip(tau, 0, n - 1) + 1  # index of τ in P
-    p0, pm, pp = P[i], P[i - 1], P[i + 1]
-    return dcgt.RefPoint(p0, (pp - pm) / (2.0 * dt), (pp - 2.0 * p0 + pm) / (dt * dt))
-
-
 def make_runtime(robot: Branch, human: Branch, cfg: C.RuntimeConfig = C.RuntimeConfig()) -> Runtime:
     """The estimator for two trained branches (see the module docstring). Both branches must share T_obs,
     T_fut and run at the control rate (``cfg.dcgt.control_hz``)."""
@@ -162,7 +159,7 @@ def make_runtime(robot: Branch, human: Branch, cfg: C.RuntimeConfig = C.RuntimeC
             buf=jnp.broadcast_to(sample, (H, 9)),
             count=jnp.zeros((), jnp.int32),
             age=jnp.zeros((), jnp.int32),
-            prev=jnp.broadcast_to(x0, (2, 3)),
+            anchor=x0,
             y_r=still,
             y_h=still,
             model=admittance.initial_state(x0),
@@ -186,11 +183,12 @@ def make_runtime(robot: Branch, human: Branch, cfg: C.RuntimeConfig = C.RuntimeC
         )
         predicted = state.count % every == 0
         y_r, y_h = jax.lax.cond(predicted, forecast, lambda p, b: (state.y_r, state.y_h), params, buf)
-        prev = jnp.where(predicted, buf[-2:, :3], state.prev)
+        anchor = jnp.where(predicted, buf[-1, :3], state.anchor)
         age = jnp.where(predicted, 0, state.age + 1)
         tau = age + cfg.lookahead
         ref = admittance.Reference(
-            human=reference_point(prev, y_h, tau, dt), robot=reference_point(prev, y_r, tau, dt)
+            human=admittance.forecast_reference(anchor, y_h, tau, dt),
+            robot=admittance.forecast_reference(anchor, y_r, tau, dt),
         )
         model, f_r, info = admittance.admittance_step(
             params.dcgt, state.model, f_h, ref, dt=dt, solver=dc.solver, opts=opts
@@ -206,7 +204,7 @@ def make_runtime(robot: Branch, human: Branch, cfg: C.RuntimeConfig = C.RuntimeC
             xd_cmd=model.xd,
             predicted=predicted,
         )
-        new = RuntimeState(buf, state.count + 1, age, prev, y_r, y_h, model)
+        new = RuntimeState(buf, state.count + 1, age, anchor, y_r, y_h, model)
         return new, out
 
     return Runtime(init, step, cfg, t_obs, t_fut, dt)
@@ -284,5 +282,4 @@ __all__ = [
     "load_runtime",
     "make_dtrt_controller",
     "make_runtime",
-    "reference_point",
 ]

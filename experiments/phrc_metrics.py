@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import os
 import platform
 import time
@@ -46,6 +47,7 @@ from dtrt_jax.fileio import enable_compilation_cache, save_npz
 # the per-episode metrics, aggregation, table writer and figure live in the package (`dtrt demo` uses them)
 PAPER, FIELDS, PERCENT = E.PAPER, E.FIELDS, E.PERCENT
 episode_metrics, mean_ci, aggregate, _fmt = E.episode_metrics, E.mean_ci, E.aggregate, E.fmt
+force_roughness = E.force_roughness
 _pred_series, write_tables = E.pred_series, E.write_tables
 
 
@@ -67,12 +69,27 @@ def run_method(name: str, args, out: Path, log=print, t_start: float | None = No
     sim_cfg = M.sim_config(name, C.SimConfig(duration=args.duration, record_series=True))
     dt = 1.0 / sim_cfg.control_hz
     keys_all = E.scene_keys(args.seed, args.n)
+    # what a chunk's numbers depend on: a chunk on disk from another controller, checkpoint or simulator
+    # configuration is an error, never silently mixed into the table
+    fingerprint = json.dumps(
+        {"method": method.spec, "sim": dataclasses.asdict(sim_cfg), "n": args.n, "chunk": args.chunk},
+        sort_keys=True,
+        default=str,
+    )
     runner = None
     paths = []
     for start in range(0, args.n, args.chunk):
         path = _chunk_path(out, name, args.seed, start)
         paths.append(path)
         if path.exists():
+            with np.load(path, allow_pickle=False) as z:
+                stored = str(z["fingerprint"]) if "fingerprint" in z.files else None
+            if stored != fingerprint:
+                raise SystemExit(
+                    f"{path}: made with another {name} configuration (controller, checkpoint, simulator or "
+                    f"--n/--chunk){'' if stored else ' or by an older version'}; delete "
+                    f"{path.parent}/{name}_s{args.seed}_* or use another --out"
+                )
             continue
         if args.deadline_s is not None and time.perf_counter() - (t_start or 0.0) > args.deadline_s:
             log(f"{name}: deadline reached before episode {start}; re-run to resume")
@@ -86,7 +103,13 @@ def run_method(name: str, args, out: Path, log=print, t_start: float | None = No
         secs = time.perf_counter() - t0
         keep = stop - start
         per = {k: v[:keep] for k, v in episode_metrics(ep, dt).items()}
-        save_npz(path, index=np.arange(start, stop), seconds=np.asarray(secs), **per)
+        save_npz(
+            path,
+            index=np.arange(start, stop),
+            seconds=np.asarray(secs),
+            fingerprint=np.asarray(fingerprint),
+            **per,
+        )
         if start == 0:
             save_npz(_scene_path(out, name, args.seed), **E.scene_record(name, ep, 0))
         log(f"{name}: episodes {start}-{stop - 1} in {secs:.1f} s -> {path}")
@@ -109,7 +132,7 @@ def load_chunks(out: Path, name: str, seed: int) -> dict | None:
     for f in files:
         with np.load(f, allow_pickle=False) as z:
             parts.append({k: z[k] for k in z.files})
-    keys = [k for k in parts[0] if k != "seconds"]
+    keys = [k for k in parts[0] if k not in ("seconds", "fingerprint")]
     cat = {k: np.concatenate([p[k] for p in parts]) for k in keys}
     _, first = np.unique(cat["index"], return_index=True)
     cat = {k: v[first] for k, v in cat.items()}

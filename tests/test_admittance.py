@@ -8,6 +8,7 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 import scipy.integrate
 import scipy.linalg
 
@@ -36,23 +37,28 @@ def test_closed_loop_transition_matches_scipy(x64):
     )
 
 
-def test_step_matches_ode_integration_of_the_physical_model(x64):
+@pytest.mark.parametrize("velocity_gain", [0.0, 800.0])
+def test_step_matches_ode_integration_of_the_physical_model(x64, velocity_gain):
     """One tick against scipy's RK45 on M ẍ + D ẋ + K(x − x_ref(t)) = f_h + f_r(t), with f_r applied
-    continuously, f_h and the gains held, and the reference moving as x_ref + ẋ_ref t + ½ẍ_ref t²."""
-    cfg = DCGTConfig(stiffness=150.0)
+    continuously, f_h and the gains held, and the reference moving as x_ref + ẋ_ref t + ½ẍ_ref t²; f_r
+    = −K_r Y − 2(1 − κ) K_v (ẋ − ẋ_ref) + M ẍ_ref + D ẋ_ref with the game's K_r (checked against scipy in
+    test_dcgt) and the velocity tracking written out here."""
+    cfg = DCGTConfig(stiffness=150.0, velocity_gain=velocity_gain)
     params = DCGTParams.from_config(cfg, jnp.float64)
     rng = np.random.default_rng(1)
-    x0, xd0, f_h = rng.standard_normal((3, 3)) * np.array([[0.1], [0.2], [15.0]])
+    x0, xd0, f_h = rng.standard_normal((3, 3)) * np.array([[0.1], [0.2], [3.0]])
     ref = RefPoint(*rng.standard_normal((3, 3)) * 0.3)
     state, f_r0, info = _step64(cfg)(AdmittanceState(x0, xd0), f_h, Reference.shared(ref))
-    K_r = np.asarray(info.K_r)
+    kappa, omk = dcgt.params_role_weights(params, f_h)
+    K_r = np.asarray(dcgt.feedback_gains(params, kappa, omk).K_r)
+    kv = 2.0 * float(omk) * velocity_gain
     M, D, K = 10.0, 100.0, 150.0
 
     def rhs(t, X):
         x, xd = X[:3], X[3:]
         xr = ref.x + ref.xd * t + 0.5 * ref.xdd * t * t
         xdr = ref.xd + ref.xdd * t
-        f_r = -K_r @ np.concatenate([x - xr, xd - xdr]) + M * ref.xdd + D * xdr
+        f_r = -K_r @ np.concatenate([x - xr, xd - xdr]) - kv * (xd - xdr) + M * ref.xdd + D * xdr
         return np.concatenate([xd, (f_h + f_r - D * xd - K * (x - xr)) / M])
 
     sol = scipy.integrate.solve_ivp(rhs, (0, DT), np.concatenate([x0, xd0]), rtol=1e-12, atol=1e-14)
@@ -61,8 +67,39 @@ def test_step_matches_ode_integration_of_the_physical_model(x64):
     np.testing.assert_allclose(
         f_r0, rhs(0.0, np.concatenate([x0, xd0]))[3:] * M - f_h + D * xd0 + K * (x0 - ref.x)
     )
-    kappa, _ = dcgt.params_role_weights(params, f_h)
     np.testing.assert_allclose(info.kappa, kappa)
+    if velocity_gain:
+        assert kv > 100.0  # the tracking term is not negligible at this force
+
+
+def test_velocity_tracking_fades_as_the_human_takes_the_lead():
+    params = DCGTParams.from_config(DCGTConfig(velocity_gain=1000.0), jnp.float32)
+    f = np.zeros((3, 3), np.float32)
+    f[:, 0] = [0.0, 10.0, 40.0]
+    kappa, omk = dcgt.params_role_weights(params, f)
+    K_r = dcgt.feedback_gains(params, kappa, omk).K_r
+    extra = np.asarray(dcgt.tracking_gains(params, omk, K_r) - K_r)
+    np.testing.assert_allclose(extra[:, :, :3], 0.0)  # no position term
+    for i in range(3):  # 2(1 − κ) K_v on the velocity diagonal: K_v at ‖f_h‖ = 0 (κ = ½)
+        np.testing.assert_allclose(extra[i, :, 3:], 2.0 * float(omk[i]) * 1000.0 * np.eye(3), rtol=1e-6)
+    assert extra[0, 0, 3] == pytest.approx(1000.0) and extra[2, 0, 3] < 5.0
+    with pytest.raises(ValueError, match="velocity_gain"):
+        DCGTConfig(velocity_gain=-1.0)
+
+
+@pytest.mark.parametrize("tau", [0, 1, 2, 5, 11, 12, 20])
+def test_forecast_reference_is_exact_on_quadratics_and_starts_at_the_anchor(tau):
+    """A trajectory quadratic in time gives its exact position, velocity and acceleration at every τ the
+    stencil covers (0 .. F; τ past F is clipped to F)."""
+    F = 12
+    c0, c1, c2 = np.array([0.4, -0.1, 0.2]), np.array([0.2, 0.05, -0.1]), np.array([0.5, -0.3, 0.1])
+    t = np.arange(F + 1) * DT
+    Q = c0 + c1 * t[:, None] + c2 * t[:, None] ** 2
+    p = admittance.forecast_reference(jnp.asarray(Q[0]), jnp.asarray(Q[1:]), jnp.asarray(tau), DT)
+    s = min(tau, F) * DT
+    np.testing.assert_allclose(p.x, c0 + c1 * s + c2 * s * s, atol=1e-6)
+    np.testing.assert_allclose(p.xd, c1 + 2 * c2 * s, atol=1e-4)
+    np.testing.assert_allclose(p.xdd, 2 * c2, rtol=1e-3)
 
 
 def _rho(m):

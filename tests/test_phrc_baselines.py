@@ -413,5 +413,29 @@ def test_episode_metrics_masks_and_units():
         np.testing.assert_allclose(m["mu_pct"][b], 100 * (dot > 0).mean(), rtol=1e-5)
     assert np.isnan(m["theta_deg"][2]) and np.isnan(m["time_to_goal"][2]) and np.isnan(m["min_clearance"][2])
     np.testing.assert_allclose(m["w"], [1.0, 2.0, 3.0])
+    for b in range(B):  # roughness: RMS of the tick-to-tick change, a Python loop
+        steps = [np.sqrt(np.sum((f_r[b, t + 1] - f_r[b, t]) ** 2)) for t in range(T - 1)]
+        np.testing.assert_allclose(m["fr_rough"][b], np.sqrt(np.mean(np.square(steps))), rtol=1e-12)
+    alt = np.zeros((1, 40, 3))
+    alt[0, ::2, 0] = 30.0  # ±15 N about 15 N every tick: roughness 2 × 15 = 30 N
+    np.testing.assert_allclose(exp.force_roughness(alt), 30.0)
     agg = exp.aggregate(m)
     assert agg["theta_deg"]["n"] == 2 and agg["success"]["mean"] == pytest.approx(100 / 3)
+
+
+def test_phrc_metrics_refuses_a_chunk_of_another_configuration(tmp_path):
+    """A chunk on disk made under another controller/simulator configuration (or by a version that wrote
+    no fingerprint) stops the run with the file named, instead of being mixed into the table."""
+    import argparse
+
+    exp = _load_experiment()
+    args = argparse.Namespace(
+        seed=7, n=2, chunk=2, duration=0.1, backend="cpu", deadline_s=None,
+        ma_cheng_dir="-", franceschi_dir="-", dtrt_dir="-",
+    )  # fmt: skip
+    path = exp._chunk_path(tmp_path, "impedance", 7, 0)
+    path.parent.mkdir(parents=True)
+    for stored in ({}, {"fingerprint": np.asarray("{}")}):
+        np.savez(path, index=np.arange(2), **stored)
+        with pytest.raises(SystemExit, match="impedance_s7_000000.npz: made with another impedance"):
+            exp.run_method("impedance", args, tmp_path, log=lambda *a: None)

@@ -66,14 +66,15 @@ def _signal(n):
 
 
 def _reference_loop(rt, params, robot, human, cfg, x, xd, f):
-    """Plain Python/numpy: list buffer, forecast at even samples, central differences, admittance step."""
+    """Plain Python/numpy: list buffer, forecast at even samples, the reference from a quadratic fitted
+    (numpy.polyfit) through three samples of [anchor, forecast], admittance step."""
     H = T_OBS + 2
     ml_r, ml_h = jax.jit(robot[0].most_likely), jax.jit(human[0].most_likely)
     alloc = jax.jit(dcgt.role_allocation)
     adm = jax.jit(lambda p, m, fh, r: admittance.admittance_step(p, m, fh, r, dt=DT))
     samples, outs = [], []
     model = admittance.initial_state(jnp.asarray(x[0]))
-    fc_r = fc_h = prev = None
+    fc_r = fc_h = anchor = None
     age = 0
     for k in range(x.shape[0]):
         samples.append(np.concatenate([x[k], xd[k], f[k]]))
@@ -93,19 +94,23 @@ def _reference_loop(rt, params, robot, human, cfg, x, xd, f):
             hist_r = hist._replace(past_extra=hist.past_extra[..., :0])
             fc_r = np.asarray(ml_r(robot[1], hist_r))[0] + o
             fc_h = np.asarray(ml_h(human[1], hist))[0] + o
-            prev = p[-2:]
+            anchor = p[-1]
             age = 0
         else:
             age += 1
-        tau = min(age + cfg.lookahead, T_FUT - 1)
+        tau = min(age + cfg.lookahead, T_FUT)
 
-        def point(fc, prev=prev, tau=tau):
-            P = np.concatenate([prev, fc])
-            i = tau + 1
+        def point(fc, anchor=anchor, tau=tau):
+            Q = np.concatenate([anchor[None], fc]).astype(np.float64)  # Q[j] at time j·Δt after the anchor
+            c = min(max(tau, 1), T_FUT - 1)
+            ts = np.arange(c - 1, c + 2) * DT
+            coef = [np.polyfit(ts, Q[c - 1 : c + 2, d], 2) for d in range(3)]  # exact through 3 points
+            t = tau * DT
             return dcgt.RefPoint(
-                jnp.asarray(P[i], jnp.float32),
-                jnp.asarray((P[i + 1] - P[i - 1]) / (2 * DT), jnp.float32),
-                jnp.asarray((P[i + 1] - 2 * P[i] + P[i - 1]) / DT**2, jnp.float32),
+                *(
+                    jnp.asarray([np.polyval(np.polyder(cf, m), t) for cf in coef], jnp.float32)
+                    for m in (0, 1, 2)
+                )
             )
 
         ref = admittance.Reference(point(fc_h), point(fc_r))

@@ -4,7 +4,10 @@ Reference model (DESIGN §6) in error coordinates Y = X − Y_ref, X = [x, ẋ]:
 end-effector point, Y_ref = [x_ref, ẋ_ref] the blended reference:
 
     M ẍ + D ẋ + K (x − x_ref) = f_h + f_r,     f_r = −K_r Y + M ẍ_ref + D ẋ_ref
-    ⇔  Ẏ = A_cl Y + B_h f_h,    A_cl = A − B_r K_r   (A, B_h, B_r from ``dcgt.reference_model``).
+    ⇔  Ẏ = A_cl Y + B_h f_h,    A_cl = A − B_r K_r   (A, B_h, B_r from ``dcgt.reference_model``),
+
+K_r here being the feedback f_r applies: the game's gains plus the velocity tracking
+−2(1 − κ) K_v (ẋ − ẋ_ref) (``DCGTConfig.velocity_gain``; `dcgt.tracking_gains`).
 
 Over one control period Δt the measured f_h, the gains (κ from f_h at the tick) and the tick's reference are
 held; "the reference held" means its local motion x_ref + ẋ_ref τ + ½ẍ_ref τ² (the forecast evaluated at the
@@ -74,7 +77,7 @@ class AdmittanceInfo(NamedTuple):
     K_h: jax.Array
     """(dof, 2dof)"""
     K_r: jax.Array
-    """(dof, 2dof)"""
+    """(dof, 2dof) the robot feedback applied (the game's K_r plus the velocity tracking)"""
 
 
 StepFn = Callable[[AdmittanceState, jax.Array, Reference], tuple[AdmittanceState, jax.Array, AdmittanceInfo]]
@@ -115,7 +118,7 @@ def admittance_step(
         params, f_h, state.x, state.xd, reference.human, reference.robot, solver=solver, opts=opts
     )
     A, b_h, b_r = dcgt.reference_model(params.mass, params.damping, params.stiffness)
-    K_r = out.gains.K_r
+    K_r = out.K_r_applied
     phi, gam = closed_loop_transition(A - b_r @ K_r, b_h, dt)
     y = jnp.concatenate([state.x, state.xd]) - out.y_ref
     y_next = phi @ y + gam @ f_h
@@ -153,6 +156,29 @@ def initial_state(x0: jax.Array, xd0: jax.Array | None = None) -> AdmittanceStat
     """State at rest (or moving with xd0) at x0: (dof,)."""
     x0 = jnp.asarray(x0)
     return AdmittanceState(x0, jnp.zeros_like(x0) if xd0 is None else jnp.asarray(xd0, x0.dtype))
+
+
+def forecast_reference(anchor: jax.Array, forecast: jax.Array, tau: jax.Array, dt: float) -> RefPoint:
+    """Position (m), velocity (m/s), acceleration (m/s²) at τ ticks (of dt s) after the forecast's anchor of
+    the forecast trajectory Q = [anchor (3,); forecast (F, 3)] (Q[τ], F ≥ 2): the quadratic through the
+    three samples Q[c−1 .. c+1], c = clip(τ, 1, F − 1), at τ clipped to [0, F] (central differences inside
+    the forecast, second-order one-sided ones at its ends; nothing from before the anchor).
+
+    anchor: (dof,) the sample the forecast was made from (its τ = 0); forecast: (F, dof) the F samples after
+    it; τ: () int ticks. Why nothing before the anchor: a central difference at τ = 0 across [x_{p−1}, x_p,
+    Ŷ_1] differentiates the junction of measured motion and forecast, whose kink (≈ 1 mm in the pHRC loop)
+    becomes ≈ 1e2 N of M ẍ_ref at each new forecast (M/Δt² = 1e5 N/m at M = 10 kg, Δt = 10 ms): a 50 Hz
+    alternation of f_r."""
+    n = forecast.shape[0]
+    if n < 2:
+        raise ValueError(f"the forecast needs at least 2 future samples for an acceleration, it has {n}")
+    Q = jnp.concatenate([anchor[None], forecast], axis=0)
+    s = jnp.clip(tau, 0, n)
+    c = jnp.clip(s, 1, n - 1)
+    qm, q0, qp = Q[c - 1], Q[c], Q[c + 1]
+    acc = (qp - 2.0 * q0 + qm) / (dt * dt)
+    vel = (qp - qm) / (2.0 * dt) + acc * ((s - c).astype(acc.dtype) * dt)
+    return RefPoint(Q[s], vel, acc)
 
 
 def static_reference(x: jax.Array) -> Reference:

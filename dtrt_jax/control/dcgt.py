@@ -54,7 +54,7 @@ class DCGTParams(NamedTuple):
     mass, damping, stiffness: (dof, dof) M, D, K (kg, N s/m, N/m); q_hh, q_hr, q_rh, q_rr: (2dof, 2dof)
     state weights; r_h, r_r: (dof, dof) effort weights (1/N²); alpha: () 1/N; kappa_gap: () = 1 − κ_max,
     stored on its own so that neither κ nor 1 − κ is ever a difference of nearly equal numbers;
-    norm_eps: () N.
+    norm_eps: () N; velocity_gain: () K_v, N s/m (`tracking_gains`; 0 = the paper's law).
     """
 
     mass: jax.Array
@@ -69,6 +69,7 @@ class DCGTParams(NamedTuple):
     alpha: jax.Array
     kappa_gap: jax.Array
     norm_eps: jax.Array
+    velocity_gain: jax.Array = 0.0
 
     @property
     def dof(self) -> int:
@@ -95,6 +96,7 @@ class DCGTParams(NamedTuple):
             alpha=arr(cfg.alpha),
             kappa_gap=arr(1.0 - cfg.kappa_max),  # in float64, then rounded once
             norm_eps=arr(cfg.norm_eps),
+            velocity_gain=arr(cfg.velocity_gain),
         )
 
     def astype(self, dtype) -> DCGTParams:
@@ -139,6 +141,10 @@ class DCGTOutput(NamedTuple):
     xdd_ref: jax.Array
     """(..., dof) blended reference acceleration"""
     gains: Gains
+    """the game's gains (eq. 7-8)"""
+    K_r_applied: jax.Array
+    """(..., dof, 2dof) the robot feedback f_r applies: the game's K_r plus the velocity tracking
+    (`tracking_gains`)"""
     f_r: jax.Array
     """(..., dof) robot force, N"""
 
@@ -309,6 +315,15 @@ def robot_force(params: DCGTParams, K_r: jax.Array, y: jax.Array, xd_ref: jax.Ar
     return fb + ff
 
 
+def tracking_gains(params: DCGTParams, one_minus_kappa: jax.Array, K_r: jax.Array) -> jax.Array:
+    """K_r + [0, 2(1 − κ) K_v I]: (..., dof, 2dof), the game's robot gains plus velocity tracking that
+    fades as the human takes the lead (2(1 − κ) = 1 at κ = ½). K_v = ``params.velocity_gain`` (N s/m)."""
+    dof = params.dof
+    kv = 2.0 * jnp.asarray(one_minus_kappa)[..., None, None] * params.velocity_gain
+    eye = jnp.eye(dof, dtype=K_r.dtype)
+    return K_r + kv * jnp.concatenate([jnp.zeros_like(eye), eye], axis=-1)
+
+
 def role_allocation(
     params: DCGTParams,
     f_h: jax.Array,
@@ -340,5 +355,8 @@ def role_allocation(
     xdd_ref = yd_ref[..., dof:]
     gains = feedback_gains(params, kappa, omk, solver=solver, opts=opts)
     y = jnp.concatenate([x, xd], axis=-1) - y_ref
-    f_r = robot_force(params, gains.K_r, y, y_ref[..., dof:], xdd_ref)
-    return DCGTOutput(kappa=kappa, one_minus_kappa=omk, y_ref=y_ref, xdd_ref=xdd_ref, gains=gains, f_r=f_r)
+    K_r = tracking_gains(params, omk, gains.K_r)
+    f_r = robot_force(params, K_r, y, y_ref[..., dof:], xdd_ref)
+    return DCGTOutput(
+        kappa=kappa, one_minus_kappa=omk, y_ref=y_ref, xdd_ref=xdd_ref, gains=gains, K_r_applied=K_r, f_r=f_r
+    )

@@ -173,7 +173,11 @@ class ForecastDCGTState(NamedTuple):
 
 def forecast_point(prev: jax.Array, forecast: jax.Array, tau: jax.Array, dt: float) -> RefPoint:
     """Position, velocity and acceleration of P = [prev (2, 3); forecast (F, 3)] τ ticks after the newest
-    sample (P[0] is τ = −1), central differences, τ clipped to [0, F − 1] (as `runtime.reference_point`)."""
+    sample (P[0] is τ = −1), central differences, τ clipped to [0, F − 1]. This is Franceschi's frozen
+    evaluation; DTRT's runtime uses `control.admittance.forecast_reference`, which reads nothing behind the
+    newest sample (the junction term here alternates f_r at 50 Hz; for Franceschi's forecasts the forward
+    stencil was measured worse: 10/16 successes against 15/16 on the CPU protocol, because its LSTM+FC's
+    absolute first step lies mm off the measured sample and the forward difference makes that velocity)."""
     P = jnp.concatenate([prev, forecast], axis=0)
     i = jnp.clip(tau, 0, forecast.shape[0] - 1) + 1
     p0, pm, pp = P[i], P[i - 1], P[i + 1]
