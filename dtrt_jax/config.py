@@ -172,6 +172,9 @@ class DCGTConfig:
     forecast by M/D = 0.1 s, and a robot leading on its own forecasts overshoots the goal. The price: a
     static reference away from the arm is approached with the slow time constant (D + K_d,r + K_v)/(K +
     K_p,r) (4.5 s at κ = ½ and K_v = 1000)"""
+    kappa_fixed: float | None = None
+    """κ held at this value in [½, 1) instead of κ(‖f_h‖) (a fixed-role variant for ablations and sweeps;
+    None: the paper's force-driven κ)"""
 
     def __post_init__(self) -> None:
         for name in ("q_hh", "q_hr", "q_rh", "q_rr"):
@@ -179,6 +182,8 @@ class DCGTConfig:
                 raise ValueError(
                     f"DCGTConfig.{name}: needs 2*dof = {2 * self.dof} entries, got {len(getattr(self, name))}"
                 )
+        if self.kappa_fixed is not None and not 0.5 <= self.kappa_fixed < 1.0:
+            raise ValueError(f"DCGTConfig.kappa_fixed must be in [0.5, 1) or None, got {self.kappa_fixed}")
         if not self.velocity_gain >= 0:
             raise ValueError(f"DCGTConfig.velocity_gain must be >= 0 N s/m, got {self.velocity_gain}")
         for name in ("mass", "r_h", "r_r", "control_hz", "predictor_hz"):

@@ -91,6 +91,14 @@ def sim_config(name: str, base: C.SimConfig = C.SimConfig()) -> C.SimConfig:
     return dataclasses.replace(base, human=dataclasses.replace(base.human, full_time=full))
 
 
+def dcgt_config(name: str, runtime_cfg: C.RuntimeConfig = C.RuntimeConfig()) -> C.DCGTConfig:
+    """The DCGT configuration a DCGT method runs with by default: DTRT the online estimator's
+    (``runtime_cfg.dcgt``, with velocity tracking), Franceschi the paper's values (its frozen controller)."""
+    if check(name) not in ("dtrt", "franceschi"):
+        raise ValueError(f"{name!r} is not a DCGT method (dtrt, franceschi)")
+    return C.DCGTConfig() if name == "franceschi" else runtime_cfg.dcgt
+
+
 def check(name: str) -> str:
     if name not in METHODS:
         raise ValueError(f"unknown pHRC method {name!r}; known: {list(METHODS)}")
@@ -117,8 +125,8 @@ def make_method(
     reference needs) and Franceschi the paper's values (``DCGTConfig()``), as its controller was frozen: its
     robot reference is the task's nominal path, not re-anchored forecasts."""
     check(name)
-    if dcgt_cfg is None:
-        dcgt_cfg = C.DCGTConfig() if name == "franceschi" else runtime_cfg.dcgt
+    if dcgt_cfg is None and name in ("dtrt", "franceschi"):
+        dcgt_cfg = dcgt_config(name, runtime_cfg)
     imp = impedance.params_from_config(impedance_cfg)
     spec = {"text": SPECS[name], "full_time_human": FULL_TIME_HUMAN[name]}
     if name == "impedance":
@@ -203,4 +211,4 @@ def available(name: str, **dirs) -> tuple[bool, str]:
     return False, f"{need} not found"
 
 
-__all__ = ["LABELS", "METHODS", "Method", "SPECS", "available", "make_method", "sim_config"]
+__all__ = ["LABELS", "METHODS", "Method", "SPECS", "available", "dcgt_config", "make_method", "sim_config"]

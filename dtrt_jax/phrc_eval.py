@@ -19,7 +19,10 @@ Per episode:
 
 from __future__ import annotations
 
+import dataclasses
 import json
+import time
+from collections.abc import Callable
 from pathlib import Path
 
 import jax
@@ -30,7 +33,7 @@ from scipy import stats as sps
 from dtrt_jax import config as C
 from dtrt_jax import methods as M
 from dtrt_jax import metrics
-from dtrt_jax.fileio import write_text
+from dtrt_jax.fileio import save_npz, write_text
 from dtrt_jax.sim import rollout, scene
 
 PAPER = {
@@ -181,6 +184,69 @@ def make_runner(sim_cfg: C.SimConfig, method: M.Method, backend: str):
     sim = rollout.make_simulator(sim_cfg, method.controller)
     batched = rollout.batched(sim)
     return lambda keys, case, wh: jax.tree.map(np.asarray, batched(keys, method.params, case, wh))
+
+
+def fingerprint(method: M.Method, sim_cfg: C.SimConfig, **extra) -> str:
+    """What a chunk of closed-loop episodes depends on (the method's frozen spec with its checkpoint and
+    controller configuration, the simulator configuration, and ``extra``), as canonical JSON."""
+    return json.dumps(
+        {"method": method.spec, "sim": dataclasses.asdict(sim_cfg), **extra}, sort_keys=True, default=str
+    )
+
+
+def chunk_done(path: Path, fp: str) -> bool:
+    """Whether the chunk file ``path`` exists and was written under fingerprint ``fp``; a chunk written under
+    another one (or without one, by an older version) is a ValueError naming the file -- never silently mixed
+    into a table."""
+    if not path.exists():
+        return False
+    with np.load(path, allow_pickle=False) as z:
+        stored = str(z["fingerprint"]) if "fingerprint" in z.files else None
+    if stored != fp:
+        raise ValueError(
+            f"{path}: made with another configuration (controller, checkpoint, settings, simulator or chunking)"
+            f"{'' if stored else ' or by an older version'}; delete it (and its siblings) or use another --out"
+        )
+    return True
+
+
+def run_chunks(
+    n: int,
+    chunk: int,
+    path_of: Callable[[int], Path],
+    fp: str,
+    compute: Callable[[int, np.ndarray], dict],
+    deadline_s: float | None = None,
+    t_start: float = 0.0,
+    log=print,
+) -> list[Path]:
+    """Resumable chunked evaluation of n episodes: chunk c covers episodes [c·chunk, (c+1)·chunk) and is
+    the file ``path_of(start)``. A chunk on disk under fingerprint ``fp`` is kept (another one is an error,
+    `chunk_done`); the others are computed by ``compute(start, idx)`` -> {name: array with the episode axis
+    last} (idx: the chunk's episode indices, the last chunk padded by wrapping so every call has one
+    compiled shape; the padding is cut before saving) and saved with their index, seconds and ``fp``. No
+    new chunk starts after ``deadline_s`` seconds from ``t_start`` (``time.perf_counter``). Returns every
+    chunk's path (done or not)."""
+    paths = []
+    for start in range(0, n, chunk):
+        path = path_of(start)
+        paths.append(path)
+        if chunk_done(path, fp):
+            continue
+        if deadline_s is not None and time.perf_counter() - t_start > deadline_s:
+            log(f"deadline reached before episode {start}; re-run to resume")
+            break
+        stop = min(start + chunk, n)
+        t0 = time.perf_counter()
+        per = compute(start, np.arange(start, start + chunk) % n)
+        secs = time.perf_counter() - t0
+        keep = stop - start
+        arrays = {k: np.asarray(v)[..., :keep] for k, v in per.items()}
+        save_npz(
+            path, index=np.arange(start, stop), seconds=np.asarray(secs), fingerprint=np.asarray(fp), **arrays
+        )
+        log(f"episodes {start}-{stop - 1} in {secs:.1f} s -> {path}")
+    return paths
 
 
 def scene_keys(seed: int, n: int) -> jax.Array:

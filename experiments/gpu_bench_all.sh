@@ -5,10 +5,7 @@
 # Everything lands in $OUT; copy the JSON into results/ afterwards.
 set -uo pipefail
 T0=$(date +%s)
-OUT=${OUT:-/tmp/out}
-mkdir -p "$OUT"
-python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --target /tmp/site .whl_train/*.whl || exit 1
-export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1
+source experiments/gpu_env.sh
 N_ACCEPT=${N_ACCEPT:-1024} SIZES=${SIZES:-1024 4096} BUDGET=${SIM_BUDGET:-330} bash experiments/sim_gpu_run.sh
 echo "== bench_care at $(( $(date +%s) - T0 )) s"
 python3 experiments/bench_care.py --out "$OUT/bench_care_gpu.json" --max-seconds "${CARE_S:-100}" 2>&1 | tail -40

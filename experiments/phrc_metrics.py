@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import os
 import platform
 import time
@@ -69,50 +68,25 @@ def run_method(name: str, args, out: Path, log=print, t_start: float | None = No
     sim_cfg = M.sim_config(name, C.SimConfig(duration=args.duration, record_series=True))
     dt = 1.0 / sim_cfg.control_hz
     keys_all = E.scene_keys(args.seed, args.n)
-    # what a chunk's numbers depend on: a chunk on disk from another controller, checkpoint or simulator
-    # configuration is an error, never silently mixed into the table
-    fingerprint = json.dumps(
-        {"method": method.spec, "sim": dataclasses.asdict(sim_cfg), "n": args.n, "chunk": args.chunk},
-        sort_keys=True,
-        default=str,
-    )
+    fp = E.fingerprint(method, sim_cfg, n=args.n, chunk=args.chunk)
     runner = None
-    paths = []
-    for start in range(0, args.n, args.chunk):
-        path = _chunk_path(out, name, args.seed, start)
-        paths.append(path)
-        if path.exists():
-            with np.load(path, allow_pickle=False) as z:
-                stored = str(z["fingerprint"]) if "fingerprint" in z.files else None
-            if stored != fingerprint:
-                raise SystemExit(
-                    f"{path}: made with another {name} configuration (controller, checkpoint, simulator or "
-                    f"--n/--chunk){'' if stored else ' or by an older version'}; delete "
-                    f"{path.parent}/{name}_s{args.seed}_* or use another --out"
-                )
-            continue
-        if args.deadline_s is not None and time.perf_counter() - (t_start or 0.0) > args.deadline_s:
-            log(f"{name}: deadline reached before episode {start}; re-run to resume")
-            break
+
+    def compute(start, idx):
+        nonlocal runner
         if runner is None:
             runner = E.make_runner(sim_cfg, method, args.backend)
-        stop = min(start + args.chunk, args.n)
-        idx = np.arange(start, start + args.chunk) % args.n  # pad the last chunk: one compiled shape
-        t0 = time.perf_counter()
         ep = E.run_avoid(runner, keys_all[idx])
-        secs = time.perf_counter() - t0
-        keep = stop - start
-        per = {k: v[:keep] for k, v in episode_metrics(ep, dt).items()}
-        save_npz(
-            path,
-            index=np.arange(start, stop),
-            seconds=np.asarray(secs),
-            fingerprint=np.asarray(fingerprint),
-            **per,
-        )
         if start == 0:
             save_npz(_scene_path(out, name, args.seed), **E.scene_record(name, ep, 0))
-        log(f"{name}: episodes {start}-{stop - 1} in {secs:.1f} s -> {path}")
+        return episode_metrics(ep, dt)
+
+    try:
+        paths = E.run_chunks(
+            args.n, args.chunk, lambda s: _chunk_path(out, name, args.seed, s), fp, compute,
+            args.deadline_s, t_start or 0.0, log=lambda m: log(f"{name}: {m}"),
+        )  # fmt: skip
+    except ValueError as e:
+        raise SystemExit(f"{name}: {e}") from None
     return paths
 
 

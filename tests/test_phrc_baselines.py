@@ -437,5 +437,5 @@ def test_phrc_metrics_refuses_a_chunk_of_another_configuration(tmp_path):
     path.parent.mkdir(parents=True)
     for stored in ({}, {"fingerprint": np.asarray("{}")}):
         np.savez(path, index=np.arange(2), **stored)
-        with pytest.raises(SystemExit, match="impedance_s7_000000.npz: made with another impedance"):
+        with pytest.raises(SystemExit, match="impedance_s7_000000.npz: made with another configuration"):
             exp.run_method("impedance", args, tmp_path, log=lambda *a: None)

@@ -54,7 +54,8 @@ class DCGTParams(NamedTuple):
     mass, damping, stiffness: (dof, dof) M, D, K (kg, N s/m, N/m); q_hh, q_hr, q_rh, q_rr: (2dof, 2dof)
     state weights; r_h, r_r: (dof, dof) effort weights (1/N²); alpha: () 1/N; kappa_gap: () = 1 − κ_max,
     stored on its own so that neither κ nor 1 − κ is ever a difference of nearly equal numbers;
-    norm_eps: () N; velocity_gain: () K_v, N s/m (`tracking_gains`; 0 = the paper's law).
+    norm_eps: () N; velocity_gain: () K_v, N s/m (`tracking_gains`; 0 = the paper's law); fixed_weight,
+    fixed_gap: () the fixed-role blend of `params_role_weights` (0 and ½: κ from the force, the paper).
     """
 
     mass: jax.Array
@@ -70,6 +71,8 @@ class DCGTParams(NamedTuple):
     kappa_gap: jax.Array
     norm_eps: jax.Array
     velocity_gain: jax.Array = 0.0
+    fixed_weight: jax.Array = 0.0
+    fixed_gap: jax.Array = 0.5
 
     @property
     def dof(self) -> int:
@@ -97,6 +100,10 @@ class DCGTParams(NamedTuple):
             kappa_gap=arr(1.0 - cfg.kappa_max),  # in float64, then rounded once
             norm_eps=arr(cfg.norm_eps),
             velocity_gain=arr(cfg.velocity_gain),
+            fixed_weight=arr(0.0 if cfg.kappa_fixed is None else 1.0),
+            fixed_gap=arr(
+                0.5 if cfg.kappa_fixed is None else 1.0 - cfg.kappa_fixed
+            ),  # in float64, then rounded
         )
 
     def astype(self, dtype) -> DCGTParams:
@@ -171,7 +178,12 @@ def role_weights(f_h: jax.Array, alpha, kappa_gap, eps) -> tuple[jax.Array, jax.
 
 
 def params_role_weights(params: DCGTParams, f_h: jax.Array) -> tuple[jax.Array, jax.Array]:
-    return role_weights(f_h, params.alpha, params.kappa_gap, params.norm_eps)
+    """(κ, 1 − κ): (...) from f_h (..., dof) N: `role_weights`, blended with a fixed role,
+    κ = (1 − w) κ(f_h) + w κ_fixed with w = ``params.fixed_weight`` (0: the paper's force-driven κ, 1: κ
+    fixed at 1 − ``params.fixed_gap``; traced, so a sweep can vmap over fixed and force-driven variants)."""
+    kappa, omk = role_weights(f_h, params.alpha, params.kappa_gap, params.norm_eps)
+    w, gap = params.fixed_weight, params.fixed_gap
+    return (1.0 - w) * kappa + w * (1.0 - gap), (1.0 - w) * omk + w * gap
 
 
 # --------------------------------------------------------------------------------------------------------

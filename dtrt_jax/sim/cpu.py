@@ -73,6 +73,7 @@ def make_runner(
     push_max: float = 0.0,
     n_push: int = 2,
     random_free_starts: bool = False,
+    params_axes=None,
 ) -> Callable:
     """``run(keys (B,), params, case (B,) int, with_human (B,) bool) -> rollout.Episode`` (numpy arrays with
     a leading batch axis; ``series`` when ``cfg.record_series``). ``params`` is shared by the batch.
@@ -80,7 +81,10 @@ def make_runner(
     ``push_max`` > 0 adds `push_force` disturbances to the applied handle force of episodes without an
     active human (free episodes), keyed by the episode's noise key; they enter the sensor like a hand.
     ``random_free_starts``: free episodes start from `free_start` (partial tasks to the same goal) -- for
-    robot-branch training data that shows the way to the goal from anywhere near the path."""
+    robot-branch training data that shows the way to the goal from anywhere near the path.
+
+    ``params_axes``: the ``jax.vmap`` in_axes of ``params`` (default None: shared by the batch; e.g. a pytree
+    with 0 on the leaves that carry a leading episode axis, for a sweep with per-episode settings)."""
     n_sub, n_tick, n_period = rollout._rates(cfg)
     m = ur5.make_model(cfg.ur5.n_obstacles, cfg.ur5) if mj_model is None else mj_model
     ix = ur5.ModelIndex(m)
@@ -156,13 +160,14 @@ def make_runner(
     with jax.default_device(cpu):
         sample_b = jax.jit(jax.vmap(lambda k, c, w: scene_lib.sample_scene(k, cfg, c, w)))
         start_b = jax.jit(jax.vmap(start))
-        init_b = jax.jit(jax.vmap(init, in_axes=(0, None, 0, 0, 0, 0, 0)))
+        pa = params_axes
+        init_b = jax.jit(jax.vmap(init, in_axes=(0, pa, 0, 0, 0, 0, 0)))
         predict_b = (
             None
             if controller.predict is None
-            else jax.jit(jax.vmap(predict, in_axes=(0, None, 0, 0, None, 0, 0, 0, 0)))
+            else jax.jit(jax.vmap(predict, in_axes=(0, pa, 0, 0, None, 0, 0, 0, 0)))
         )
-        tick_b = jax.jit(jax.vmap(tick, in_axes=(0, None, 0, 0, 0, 0, None, 0, 0, 0, 0, 0, 0)))
+        tick_b = jax.jit(jax.vmap(tick, in_axes=(0, pa, 0, 0, 0, 0, None, 0, 0, 0, 0, 0, 0)))
         clear_b = jax.jit(jax.vmap(clearances))
         fk_b = jax.jit(jax.vmap(lambda q: ur5.fk(q)[0]))
 

@@ -1,0 +1,265 @@
+"""Role-allocation sweep: α × κ_max (force-driven κ) and fixed-κ variants over the same random avoid scenes,
+every setting in one batched program (`dtrt_jax.sweep`; issue 8, item 3).
+
+For each chunk of scenes, all S settings × the chunk's m scenes run as one call of one compiled program —
+``jit(vmap(rollout))`` with the DCGT parameters carrying the episode axis (MJX, the GPU protocol), or the
+C MuJoCo runner with the controller vmapped the same way (CPU). No Python loop over settings. Per episode:
+W, μ, θ, I_ASST, f_r roughness, collisions and success (`phrc_eval.episode_metrics`); per setting mean ±
+95% CI → ``results/sweep_kappa_alpha.md|csv|json`` and heat maps ``results/sweep_kappa_alpha.png`` (α rows,
+κ_max columns: W, μ, θ, collided), the fixed-κ variants in their own table. The "best" settings: lowest W
+(and, separately, highest μ) among those with no more collisions and no fewer successes than the paper's
+setting (α 0.3, κ_max 0.999) on the same scenes.
+
+    python experiments/sweep_kappa_alpha.py                               # CPU: 4 scenes per setting
+    python experiments/sweep_kappa_alpha.py --n 256 --chunk 64 --backend mjx --deadline-s 240   # GPU chunks
+
+Chunked and resumable like `phrc_metrics.py`: ``<out>/sweep_chunks/<method>_s<seed>_<start>.npz`` with a
+fingerprint of the method, settings and simulator; a chunk of another configuration is refused.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import platform
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from dtrt_jax import config as C
+from dtrt_jax import methods as M
+from dtrt_jax import phrc_eval as E
+from dtrt_jax import sweep
+from dtrt_jax.fileio import enable_compilation_cache, write_text
+
+FIELDS = (
+    ("w", "W [J]"),
+    ("mu_pct", "μ [%]"),
+    ("theta_deg", "θ [deg]"),
+    ("i_asst", "I_ASST [N]"),
+    ("fr_rough", "f_r roughness [N]"),
+    ("collided", "collided [%]"),
+    ("success", "success [%]"),
+)
+PERCENT = {"collided", "success"}
+PAPER_SETTING = (0.3, 0.999)
+
+
+def _chunk_path(out: Path, name: str, seed: int, start: int) -> Path:
+    return out / "sweep_chunks" / f"{name}_s{seed}_{start:06d}.npz"
+
+
+def run_chunks(args, settings, out: Path, t_start: float, log=print) -> list[Path]:
+    method = M.make_method(args.method)
+    base = M.dcgt_config(args.method)
+    sim_cfg = M.sim_config(args.method, C.SimConfig(duration=args.duration, record_series=True))
+    dt = 1.0 / sim_cfg.control_hz
+    fp = E.fingerprint(method, sim_cfg, settings=[s._asdict() for s in settings], n=args.n, chunk=args.chunk)
+    sp = sweep.settings_params(base, settings)
+    keys_all = E.scene_keys(args.seed, args.n)
+    run = None
+
+    def compute(start, idx):
+        nonlocal run
+        if run is None:
+            run = sweep.make_runner(sim_cfg, method, args.backend)
+        return sweep.run_settings(run, sp, keys_all[idx], dt)  # (S, chunk) each
+
+    try:
+        paths = E.run_chunks(
+            args.n, args.chunk, lambda s: _chunk_path(out, args.method, args.seed, s), fp, compute,
+            args.deadline_s, t_start, log=log,
+        )  # fmt: skip
+    except ValueError as e:
+        raise SystemExit(str(e)) from None
+    return paths
+
+
+def load(out: Path, name: str, seed: int) -> dict | None:
+    files = sorted((out / "sweep_chunks").glob(f"{name}_s{seed}_[0-9]*.npz"))
+    if not files:
+        return None
+    parts = []
+    for f in files:
+        with np.load(f, allow_pickle=False) as z:
+            parts.append({k: z[k] for k in z.files if k not in ("fingerprint",)})
+    cat = {k: np.concatenate([p[k] for p in parts], axis=-1) for k in parts[0] if k != "seconds"}
+    cat["seconds"] = float(sum(float(p["seconds"]) for p in parts))
+    return cat
+
+
+def aggregate(per: dict, settings) -> list[dict]:
+    rows = []
+    for i, s in enumerate(settings):
+        row = {"setting": s.label, **s._asdict()}
+        for k, _ in FIELDS:
+            r = E.mean_ci(per[k][i])
+            scale = 100.0 if k in PERCENT else 1.0
+            row[k] = {kk: (vv * scale if kk in ("mean", "ci", "std") else vv) for kk, vv in r.items()}
+        rows.append(row)
+    return rows
+
+
+def best(rows: list[dict]) -> dict:
+    """Lowest W and highest μ among settings no worse than the paper's setting on collisions and success."""
+    ref = next(
+        (r for r in rows if r["kappa_fixed"] is None and (r["alpha"], r["kappa_max"]) == PAPER_SETTING), None
+    )
+    ok = rows
+    if ref is not None:
+        ok = [
+            r
+            for r in rows
+            if r["collided"]["mean"] <= ref["collided"]["mean"] + 1e-9
+            and r["success"]["mean"] >= ref["success"]["mean"] - 1e-9
+        ]
+    pick = lambda key, sign: min(ok, key=lambda r: sign * r[key]["mean"])["setting"] if ok else None  # noqa: E731
+    return {
+        "reference": ref["setting"] if ref else None,
+        "lowest_w": pick("w", 1.0),
+        "highest_mu": pick("mu_pct", -1.0),
+        "eligible": [r["setting"] for r in ok],
+    }
+
+
+def markdown(rows, meta, choice) -> str:
+    head = "| setting | " + " | ".join(label for _, label in FIELDS) + " |"
+    lines = [
+        "# Role-allocation sweep (simulation)",
+        "",
+        f"{meta['description']}",
+        "",
+        head,
+        "|" + "---|" * (len(FIELDS) + 1),
+    ]
+    for r in rows:
+        lines.append(f"| {r['setting']} | " + " | ".join(E.fmt(r[k]) for k, _ in FIELDS) + " |")
+    lines += [
+        "",
+        f"Reference (the paper's setting): {choice['reference']}. Among settings with no more collisions and no "
+        f"fewer successes: lowest W **{choice['lowest_w']}**, highest μ **{choice['highest_mu']}**.",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def csv_text(rows) -> str:
+    cols = ["setting", "alpha", "kappa_max", "kappa_fixed"]
+    head = cols + [f"{k}_{s}" for k, _ in FIELDS for s in ("mean", "ci", "n")]
+    out = [",".join(head)]
+    for r in rows:
+        vals = [
+            f'"{r["setting"]}"',
+            f"{r['alpha']:g}",
+            f"{r['kappa_max']:g}",
+            "" if r["kappa_fixed"] is None else f"{r['kappa_fixed']:g}",
+        ]
+        vals += [f"{r[k][s]:.6g}" for k, _ in FIELDS for s in ("mean", "ci", "n")]
+        out.append(",".join(vals))
+    return "\n".join(out) + "\n"
+
+
+def plot(rows, path: Path) -> Path | None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    grid = [r for r in rows if r["kappa_fixed"] is None]
+    if not grid:
+        return None
+    alphas = sorted({r["alpha"] for r in grid})
+    kmaxes = sorted({r["kappa_max"] for r in grid})
+    fig, axes = plt.subplots(1, 4, figsize=(16, 0.5 * len(alphas) + 2.5))
+    panels = (("w", "W [J]"), ("mu_pct", "μ [%]"), ("theta_deg", "θ [deg]"), ("collided", "collided [%]"))
+    for ax, (key, label) in zip(axes, panels, strict=True):
+        m = np.full((len(alphas), len(kmaxes)), np.nan)
+        for r in grid:
+            m[alphas.index(r["alpha"]), kmaxes.index(r["kappa_max"])] = r[key]["mean"]
+        im = ax.imshow(m, cmap="viridis", aspect="auto", origin="lower")
+        for i in range(len(alphas)):
+            for j in range(len(kmaxes)):
+                if np.isfinite(m[i, j]):
+                    ax.text(j, i, f"{m[i, j]:.1f}", ha="center", va="center", color="w", fontsize=8)
+        ax.set_xticks(range(len(kmaxes)), [f"{k:g}" for k in kmaxes])
+        ax.set_yticks(range(len(alphas)), [f"{a:g}" for a in alphas])
+        ax.set_xlabel("κ_max")
+        ax.set_ylabel("α [1/N]")
+        ax.set_title(label)
+        fig.colorbar(im, ax=ax, shrink=0.8)
+    fig.suptitle("DCGT role allocation sweep (simulated avoid scenes; mean over the same scenes per cell)")
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.stem + ".tmp.png")
+    fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+    os.replace(tmp, path)
+    return path
+
+
+def main(argv=None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--method", default="dtrt", choices=("dtrt", "franceschi"))
+    ap.add_argument("--alphas", type=float, nargs="+", default=[0.05, 0.1, 0.2, 0.3, 0.5, 1.0])
+    ap.add_argument("--kappa-max", type=float, nargs="+", default=[0.99, 0.999])
+    ap.add_argument("--fixed", type=float, nargs="*", default=[0.5, 0.75, 0.9], help="fixed-κ variants")
+    ap.add_argument("--n", type=int, default=4, help="scenes per setting")
+    ap.add_argument("--chunk", type=int, default=4, help="scenes per compiled call (all settings each)")
+    ap.add_argument("--duration", type=float, default=10.0)
+    ap.add_argument("--seed", type=int, default=2000, help="scene seed (phrc_metrics uses 1000)")
+    ap.add_argument("--backend", choices=("auto", "mjx", "cpu"), default="auto")
+    ap.add_argument("--out", type=Path, default=Path("results"))
+    ap.add_argument("--deadline-s", type=float, default=None)
+    ap.add_argument("--cache", default=None, help="JAX compilation cache dir")
+    args = ap.parse_args(argv)
+    if args.n < 1 or args.chunk < 1:
+        ap.error("--n and --chunk must be >= 1")
+    if args.backend == "auto":
+        args.backend = "mjx" if jax.default_backend() != "cpu" else "cpu"
+    enable_compilation_cache(args.cache)
+    t_start = time.perf_counter()
+    base = M.dcgt_config(args.method)
+    settings = sweep.grid(args.alphas, args.kappa_max, args.fixed, base=base)
+    paths = run_chunks(args, settings, args.out, t_start)
+    per = load(args.out, args.method, args.seed)
+    if per is None or not all(p.exists() for p in paths):
+        print("not every chunk is done; re-run to resume")
+        return {}
+    rows = aggregate(per, settings)
+    choice = best(rows)
+    n_sc = per["index"].size
+    meta = {
+        "description": (
+            f"{M.LABELS[args.method]} under DCGT, {len(settings)} settings × the same {n_sc} random avoid scenes "
+            f"(seed {args.seed}, {args.duration:g} s each), {args.backend} backend on "
+            f"{jax.devices()[0].device_kind} ({platform.node()}); {per['seconds']:.0f} s of simulation. "
+            "Mean ± 95% CI over the scenes. Base DCGT: "
+            f"{json.dumps(dataclasses.asdict(base))}."
+        ),
+        "method": args.method,
+        "backend": args.backend,
+        "device": str(jax.devices()[0]),
+        "seconds": per["seconds"],
+        "scenes": int(n_sc),
+    }
+    report = {"meta": meta, "settings": rows, "best": choice}
+    write_text(args.out / "sweep_kappa_alpha.json", json.dumps(report, indent=2, default=float))
+    write_text(args.out / "sweep_kappa_alpha.csv", csv_text(rows))
+    write_text(args.out / "sweep_kappa_alpha.md", markdown(rows, meta, choice))
+    try:
+        fig = plot(rows, args.out / "sweep_kappa_alpha.png")
+        print(f"wrote {fig}")
+    except ImportError as e:
+        print(f"figure skipped ({e})")
+    for r in rows:
+        print(f"{r['setting']:28s} " + "  ".join(f"{k} {E.fmt(r[k])}" for k, _ in FIELDS))
+    print(f"best: {choice}")
+    return report
+
+
+if __name__ == "__main__":
+    main()
