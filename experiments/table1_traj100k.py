@@ -89,7 +89,7 @@ class Args:
     fig_windows: int = 6
     """test windows shown in Fig. 3 (those turning most away from the current heading)"""
     ship: Path | None = None
-    """when every run is done, copy the first seed's best parameters of --ship-models to
+    """for every model of --ship-models whose seeds are all finished, copy the first seed's best parameters to
     SHIP/<model>_traj100k (meta.json, params, log: what `dtrt evaluate` and `load_predictor` need)"""
     ship_models: tuple[str, ...] = ("rt", "lstm_fc", "traj_transformer")
 
@@ -296,7 +296,11 @@ def _markdown(report: dict, rows: list[dict]) -> str:
         f"std over training seeds (n given). Augmentation: {AUGMENTATION}. Device: {report['device']}.",
         "Our numbers come from the data set named above, the paper's from the original Traj100k: compare the "
         "ordering and the relative changes, not the absolute values, unless the data is the original file.",
-        "",
+        *(
+            [f"**Not in this table** (no finished run or checkpoint): {', '.join(report['missing'])}.", ""]
+            if report.get("missing")
+            else [""]
+        ),
         "| model | variant | ADE (ours) | FDE (ours) | n | ADE (paper) | FDE (paper) | parameters | optimiser | "
         "train time |",
         "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
@@ -529,6 +533,7 @@ def main(a: Args) -> None:
         "summary": summary,
         "runs": {m: {str(s): e for s, e in ev.items()} for m, ev in evals.items()},
         "complete": bool(all_done),
+        "missing": [m for m, d in runs.items() if not d],
         "paper": PAPER,
         "device": str(jax.devices()[0]),
         "platform": platform.platform(),
@@ -550,9 +555,9 @@ def main(a: Args) -> None:
         fig = a.results / f"fig3_predictions{suffix}.png"
         _figure(fig, ds.test, idx, preds, rate)
         print(f"wrote {fig}")
-    if a.ship is not None and all_done and a.from_checkpoints is None:
+    if a.ship is not None:  # every model whose seeds are all finished, also while others are still missing
         for m in a.ship_models:
-            if runs.get(m):
+            if runs.get(m) and len(runs[m]) == len(a.seeds):
                 dest = a.ship / f"{m}_traj100k"
                 checkpoint.export_best(runs[m][min(runs[m])], dest)
                 print(f"shipped {m} -> {dest}")

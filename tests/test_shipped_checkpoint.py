@@ -90,3 +90,26 @@ def test_beats_linear_least_squares_on_fresh_data(shipped, fresh):
     r = evaluate.prediction_errors(evaluate.make_prediction_eval(fns, 20), params, ds.test, jax.random.key(0))
     assert r["ml_ade_mm"] < 0.95 * ref["ade_mm"] and r["ml_fde_mm"] < 0.95 * ref["fde_mm"]
     assert r["min_ade_mm"] <= 0.75 * r["ml_ade_mm"]
+
+
+BASELINES = [
+    d
+    for d in sorted(CKPT.parent.glob("*_traj100k"))
+    if d.name != "dtrt_traj100k" and (d / "meta.json").exists()
+]
+
+
+@pytest.mark.parametrize("directory", BASELINES, ids=[d.name for d in BASELINES])
+def test_shipped_baselines_load_at_their_rate_and_beat_linear_least_squares(directory, fresh):
+    """Each shipped Table I baseline (checkpoints/<model>_traj100k) loads through `load_predictor` at 10 Hz
+    and, on a set it never saw, beats the 8 -> 12 linear least-squares predictor in ML ADE and FDE."""
+    fns, params, meta = predictor.load_params(directory)
+    assert f"{meta['model']}_traj100k" == directory.name and meta["rate_hz"] == 10
+    out = load_predictor(directory, rate_hz=10).most_likely(
+        np.cumsum(np.full((10, 3), 0.01, np.float32), axis=0)
+    )
+    assert out.shape == (12, 3) and np.isfinite(out).all()
+    _, ds = fresh
+    ref = evaluate.reference_errors(ds)["linear_least_squares"]
+    r = evaluate.prediction_errors(evaluate.make_prediction_eval(fns, 20), params, ds.test, jax.random.key(0))
+    assert r["ml_ade_mm"] < 0.95 * ref["ade_mm"] and r["ml_fde_mm"] < 0.95 * ref["fde_mm"]
