@@ -164,3 +164,26 @@ def test_rejects_branches_at_another_rate(setup):
     h = runtime.Branch(fr.most_likely, T_OBS, T_FUT, 100.0, 3)
     with pytest.raises(ValueError, match="50 Hz"):
         runtime.make_runtime(b, h)
+
+
+def test_gradient_wrt_alpha_through_the_estimator_matches_finite_differences(setup):
+    """d/dα of a loss over 40 ticks of the online estimator (forecasts, κ, the DCGT gains, the admittance
+    step with velocity tracking) equals a central finite difference: the differentiable role allocation
+    of issue 8 needs this, through the controller, before the physics."""
+    rt, params, _, _, _ = setup
+    x, xd, f = (jnp.asarray(a) for a in _signal(40))
+
+    def loss(alpha):
+        p = params._replace(dcgt=params.dcgt._replace(alpha=alpha))
+
+        def body(st, inp):
+            st, out = rt.step(p, st, *inp)
+            return st, (out.f_r, out.x_cmd)
+
+        _, (fr, xc) = jax.lax.scan(body, rt.init(x[0]), (x, xd, f))
+        return jnp.mean(fr * fr) + 100.0 * jnp.mean(xc)
+
+    g = float(jax.jit(jax.grad(loss))(jnp.float32(0.3)))
+    lo, hi = (float(jax.jit(loss)(jnp.float32(a))) for a in (0.29, 0.31))
+    assert np.isfinite(g) and abs(g) > 1e-3
+    np.testing.assert_allclose(g, (hi - lo) / 0.02, rtol=0.01)  # measured: 1e-4 apart
