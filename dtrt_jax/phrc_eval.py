@@ -249,6 +249,22 @@ def run_chunks(
     return paths
 
 
+def load_chunks(files: list[Path]) -> dict | None:
+    """The `run_chunks` files ``files`` joined along the episode axis (the last), each episode once (by
+    ``index``), with their ``seconds`` summed; None when there are none."""
+    if not files:
+        return None
+    parts = []
+    for f in files:
+        with np.load(f, allow_pickle=False) as z:
+            parts.append({k: z[k] for k in z.files if k != "fingerprint"})
+    cat = {k: np.concatenate([p[k] for p in parts], axis=-1) for k in parts[0] if k != "seconds"}
+    _, first = np.unique(cat["index"], return_index=True)
+    cat = {k: v[..., first] for k, v in cat.items()}
+    cat["seconds"] = float(sum(float(p["seconds"]) for p in parts))
+    return cat
+
+
 def scene_keys(seed: int, n: int) -> jax.Array:
     """(n,) episode keys: scene i from ``fold_in(key(seed), i)`` (same obstacles, human and sensor noise for
     every method)."""

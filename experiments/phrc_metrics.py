@@ -99,19 +99,7 @@ def _dirs(args) -> dict:
 
 
 def load_chunks(out: Path, name: str, seed: int) -> dict | None:
-    files = sorted((out / "phrc_metrics_chunks").glob(f"{name}_s{seed}_[0-9]*.npz"))
-    if not files:
-        return None
-    parts = []
-    for f in files:
-        with np.load(f, allow_pickle=False) as z:
-            parts.append({k: z[k] for k in z.files})
-    keys = [k for k in parts[0] if k not in ("seconds", "fingerprint")]
-    cat = {k: np.concatenate([p[k] for p in parts]) for k in keys}
-    _, first = np.unique(cat["index"], return_index=True)
-    cat = {k: v[first] for k, v in cat.items()}
-    cat["seconds"] = float(sum(float(p["seconds"]) for p in parts))
-    return cat
+    return E.load_chunks(sorted((out / "phrc_metrics_chunks").glob(f"{name}_s{seed}_[0-9]*.npz")))
 
 
 # --------------------------------------------------------------------------------------------------------

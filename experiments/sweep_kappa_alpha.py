@@ -80,16 +80,7 @@ def run_chunks(args, settings, out: Path, t_start: float, log=print) -> list[Pat
 
 
 def load(out: Path, name: str, seed: int) -> dict | None:
-    files = sorted((out / "sweep_chunks").glob(f"{name}_s{seed}_[0-9]*.npz"))
-    if not files:
-        return None
-    parts = []
-    for f in files:
-        with np.load(f, allow_pickle=False) as z:
-            parts.append({k: z[k] for k in z.files if k not in ("fingerprint",)})
-    cat = {k: np.concatenate([p[k] for p in parts], axis=-1) for k in parts[0] if k != "seconds"}
-    cat["seconds"] = float(sum(float(p["seconds"]) for p in parts))
-    return cat
+    return E.load_chunks(sorted((out / "sweep_chunks").glob(f"{name}_s{seed}_[0-9]*.npz")))
 
 
 def aggregate(per: dict, settings) -> list[dict]:
