@@ -678,39 +678,24 @@ class PHRCRecord:
         t0 = time.perf_counter()
         parts = []
         progress = _progress_callback("episodes")
+
+        def free(cfg, n, seed, random_starts=False):
+            """n free episodes (robot branch data) with random pushes; partial tasks if random_starts."""
+            return cpu.record(
+                cfg, n, 0, seed=seed, batch=self.batch, trim_s=self.trim, push_max=self.push_max,
+                random_free_starts=random_starts, progress=progress,
+            )  # fmt: skip
+
+        partial = dataclasses.replace(self.sim, duration=12.0)  # the partial tasks from random starts
         if self.dtrt is None:
             for j, nd in enumerate(self.free_durations):
                 if self.free_per_duration <= 0:
                     break
                 sc = dataclasses.replace(self.sim.scene, nominal_duration=nd)
                 cfg = dataclasses.replace(self.sim, duration=nd + 4.0, scene=sc)
-                parts.append(
-                    cpu.record(
-                        cfg,
-                        self.free_per_duration,
-                        0,
-                        seed=100 + j,
-                        batch=self.batch,
-                        trim_s=self.trim,
-                        push_max=self.push_max,
-                        progress=progress,
-                    )
-                )
+                parts.append(free(cfg, self.free_per_duration, 100 + j))
             if self.free_random > 0:
-                cfg = dataclasses.replace(self.sim, duration=12.0)
-                parts.append(
-                    cpu.record(
-                        cfg,
-                        self.free_random,
-                        0,
-                        seed=200,
-                        batch=self.batch,
-                        trim_s=self.trim,
-                        push_max=self.push_max,
-                        random_free_starts=True,
-                        progress=progress,
-                    )
-                )
+                parts.append(free(partial, self.free_random, 200, random_starts=True))
             controller = params = None
             extra = {}
         else:
@@ -739,20 +724,7 @@ class PHRCRecord:
                 )
             )
         if self.dtrt is None and self.free_random_late > 0:
-            cfg = dataclasses.replace(self.sim, duration=12.0)
-            parts.append(
-                cpu.record(
-                    cfg,
-                    self.free_random_late,
-                    0,
-                    seed=201,
-                    batch=self.batch,
-                    trim_s=self.trim,
-                    push_max=self.push_max,
-                    random_free_starts=True,
-                    progress=progress,
-                )
-            )
+            parts.append(free(partial, self.free_random_late, 201, random_starts=True))
         if not parts:
             _fail("nothing to record: no free and no avoid episodes asked for")
         rec = phrc_windows.concat(parts) if len(parts) > 1 else parts[0]

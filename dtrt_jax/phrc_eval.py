@@ -171,6 +171,20 @@ def scene_record(name: str, ep: rollout.Episode, i: int = 0) -> dict:
 # --------------------------------------------------------------------------------------------------------
 
 
+def resolve_backend(backend: str) -> str:
+    """ "auto" -> "mjx" on an accelerator, else "cpu" (C MuJoCo physics, `sim.cpu`; "mjx" where that cannot
+    be imported); "mjx" and "cpu" pass through."""
+    if backend != "auto":
+        return backend
+    if jax.default_backend() != "cpu":
+        return "mjx"
+    try:
+        import dtrt_jax.sim.cpu  # noqa: F401
+    except ImportError:
+        return "mjx"
+    return "cpu"
+
+
 def make_runner(sim_cfg: C.SimConfig, method: M.Method, backend: str):
     """``run(keys (B,), case (B,), with_human (B,)) -> numpy Episode`` of ``method``: ``backend`` "cpu" is
     C MuJoCo physics (`sim.cpu`), "mjx" the batched MJX rollout on the default device."""

@@ -144,13 +144,7 @@ def main(argv=None) -> dict:
     args = ap.parse_args(argv)
     if args.n < 1 or args.chunk < 1:
         ap.error("--n and --chunk must be >= 1")
-    if args.backend == "auto":
-        args.backend = "mjx" if jax.default_backend() != "cpu" else "cpu"
-        if args.backend == "cpu":
-            try:
-                import dtrt_jax.sim.cpu  # noqa: F401
-            except ImportError:
-                args.backend = "mjx"
+    args.backend = E.resolve_backend(args.backend)
     enable_compilation_cache(args.cache)
     out = args.out
     skipped = {}

@@ -7,10 +7,7 @@
 set -uo pipefail
 T0=$(date +%s)
 BUDGET=${BUDGET:-500}
-OUT=${OUT:-/tmp/out}
-mkdir -p "$OUT"
-python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --target /tmp/site .whl/*.whl || exit 1
-export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1
+WHEELS=.whl source experiments/gpu_env.sh
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv | tee "$OUT/gpu.txt"
 LEFT=$(( BUDGET - ($(date +%s) - T0) - 10 ))
 echo "bench deadline: ${LEFT} s"

@@ -6,10 +6,7 @@
 set -uo pipefail
 T0=$(date +%s)
 BUDGET=${BUDGET:-440}
-OUT=${OUT:-/tmp/out}
-mkdir -p "$OUT"
-python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --target /tmp/site .whl/*.whl || exit 1
-export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1
+WHEELS=.whl source experiments/gpu_env.sh
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv | tee "$OUT/gpu.txt"
 python3 experiments/sim_acceptance.py --n "${N_ACCEPT:-2048}" --out "$OUT/sim_acceptance.json" --cache /tmp/jaxcache \
   2>&1 | grep -v "import warp" | tee "$OUT/acceptance.log"

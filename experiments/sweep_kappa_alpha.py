@@ -209,8 +209,7 @@ def main(argv=None) -> dict:
     args = ap.parse_args(argv)
     if args.n < 1 or args.chunk < 1:
         ap.error("--n and --chunk must be >= 1")
-    if args.backend == "auto":
-        args.backend = "mjx" if jax.default_backend() != "cpu" else "cpu"
+    args.backend = E.resolve_backend(args.backend)
     enable_compilation_cache(args.cache)
     t_start = time.perf_counter()
     base = M.dcgt_config(args.method)
