@@ -641,7 +641,7 @@ class PHRCRecord:
     controller, human, sensor and IK, ~1000x faster than MJX on a CPU), under impedance control:
 
     - free episodes (robot branch): the fixed task at each nominal duration in --free-durations
-      (--free-per-duration each), then --free-random partial tasks from random starts near the path
+      (--free-per-duration each; the reference started --start-lead of the path ahead, `cpu.lead_start`), then --free-random partial tasks from random starts near the path
       (`cpu.free_start`); all with random pushes up to --push-max N (`cpu.push_force`);
     - --avoid human-guided avoid episodes of the fixed task (keys fold_in(key(seed), 100 + i));
     - --free-random-late more partial tasks, appended last.
@@ -658,6 +658,9 @@ class PHRCRecord:
     free_random_late: int = 120
     """more partial tasks from random starts (seed 201), appended after the avoid episodes (so the avoid
     episodes keep their indices, and every split of them, when these are added)"""
+    start_lead: tuple[float, float] = (0.0, 0.0)
+    """the fixed-task free episodes' reference starts U(lo, hi) of the path ahead, so the arm leaves the start
+    at once instead of resting through the minimum-jerk path's slow first second (0 0: off)"""
     push_max: float = 25.0
     batch: int = 100
     trim: float = 2.0
@@ -684,6 +687,7 @@ class PHRCRecord:
             return cpu.record(
                 cfg, n, 0, seed=seed, batch=self.batch, trim_s=self.trim, push_max=self.push_max,
                 random_free_starts=random_starts, progress=progress,
+                start_lead=(0.0, 0.0) if random_starts else self.start_lead,
             )  # fmt: skip
 
         partial = dataclasses.replace(self.sim, duration=12.0)  # the partial tasks from random starts

@@ -203,3 +203,58 @@ def test_inactive_obstacle_means_no_guidance():
     plan = _plan(task, 0.2, params)._replace(active=jnp.array([False]))
     log = _drive(params, plan, task, follow=0.5, steps=400)
     assert not any(r[3] for r in log) and all(np.all(r[2] == 0) for r in log)
+
+
+def test_goal_switch_human_closed_form():
+    """`human.goal_switch`: before decision + reaction a passive damper −c D_h xd (not guiding); then a
+    minimum-jerk move from the handle's position at that tick to the new goal (a Python evaluation of the
+    quintic, not the package's `minimum_jerk`), blended in over ramp_in, eq. 13 with saturation."""
+    hp = human.sample_params(jax.random.key(3), CFG.human)
+    task = scene.make_task(CFG)
+    goal_b = np.array([0.25, 0.3, 0.25])
+    sw = human.GoalSwitch(
+        jnp.asarray(goal_b, jnp.float32), jnp.float32(3.0), jnp.float32(0.1), jnp.float32(0.3)
+    )
+    model = human.goal_switch(sw)
+    step = jax.jit(model.step, static_argnums=(7,))
+    st = model.init(2)
+    x = jnp.array([0.46, -0.1, 0.26], jnp.float32)
+    xd = jnp.array([0.0, 0.12, 0.01], jnp.float32)
+    st, f, guiding, _ = step(hp, None, st, task, jnp.float32(2.0), x, xd, DT)
+    np.testing.assert_allclose(f, -0.3 * float(hp.damping) * np.asarray(xd), rtol=1e-5)
+    assert not bool(guiding) and not bool(st.started)
+
+    t_on = 3.0 + float(hp.reaction_time)
+    st, _, _, _ = step(hp, None, st, task, jnp.float32(t_on + 0.005), x, xd, DT)  # the handle is at x then
+    assert bool(st.started)
+    np.testing.assert_allclose(st.x0, x)
+    x0 = np.asarray(x, np.float64)
+    move = max(1.0, np.linalg.norm(goal_b - x0) / 0.1)
+    t = t_on + float(hp.ramp_in) + 0.7  # blend done: w = 1
+    tau = (t - t_on) / move
+    s = 10 * tau**3 - 15 * tau**4 + 6 * tau**5
+    ds = (30 * tau**2 - 60 * tau**3 + 30 * tau**4) / move
+    p, v = x0 + s * (goal_b - x0), ds * (goal_b - x0)
+    x2 = jnp.array([0.44, -0.05, 0.25], jnp.float32)
+    _, f, guiding, x_h = step(hp, None, st, task, jnp.float32(t), x2, xd, DT)
+    np.testing.assert_allclose(x_h, p, atol=1e-5)
+    want = float(hp.stiffness) * (p - np.asarray(x2)) + float(hp.damping) * (v - np.asarray(xd))
+    want = want * min(1.0, float(hp.force_limit) / np.linalg.norm(want))
+    np.testing.assert_allclose(f, want, rtol=1e-4, atol=1e-3)
+    assert bool(guiding)
+
+
+def test_lead_start_moves_the_reference_ahead():
+    from dtrt_jax.sim import cpu
+
+    task = scene.make_task(CFG)
+    moved, p0 = cpu.lead_start(jax.random.key(0), task, (0.03, 0.15))
+    f = float(jnp.linalg.norm(moved.start - task.start) / jnp.linalg.norm(task.goal - task.start))
+    assert 0.03 <= f <= 0.15
+    np.testing.assert_allclose(p0, task.start)
+    np.testing.assert_allclose(moved.goal, task.goal)
+    np.testing.assert_allclose(float(moved.duration), float(task.duration) * (1 - f), rtol=1e-5)
+    u = (task.goal - task.start) / jnp.linalg.norm(task.goal - task.start)
+    np.testing.assert_allclose(
+        (moved.start - task.start) / jnp.linalg.norm(moved.start - task.start), u, atol=1e-6
+    )

@@ -66,6 +66,18 @@ def free_start(key: jax.Array, task, lateral: float = 0.05, mean_speed: float = 
     return task._replace(start=start, duration=jnp.maximum(1.0, dist / mean_speed)), p0
 
 
+def lead_start(key: jax.Array, task, lead: tuple[float, float]):
+    """The fixed task with its reference started a fraction U(lead) of the path ahead, for robot-branch
+    training data: the arm starts at rest at the task's start, the reference (minimum jerk, the nominal
+    duration shortened in proportion) from start + f (goal − start), so the impedance spring sets the arm
+    moving at once, as a teach-mode operator who pushes off firmly. Without it the recording rests at the
+    start through the slow first second of the minimum-jerk path, and a predictor that sees "at rest at the
+    start" cannot tell whether the robot is about to leave. Returns (task, p0 (3,))."""
+    f = jax.random.uniform(key, (), minval=lead[0], maxval=lead[1])
+    moved = task._replace(start=task.start + f * (task.goal - task.start), duration=task.duration * (1.0 - f))
+    return moved, task.start
+
+
 def make_runner(
     cfg: SimConfig,
     controller: Controller,
@@ -74,6 +86,8 @@ def make_runner(
     n_push: int = 2,
     random_free_starts: bool = False,
     params_axes=None,
+    start_lead: tuple[float, float] = (0.0, 0.0),
+    human_model: human.HumanModel | None = None,
 ) -> Callable:
     """``run(keys (B,), params, case (B,) int, with_human (B,) bool) -> rollout.Episode`` (numpy arrays with
     a leading batch axis; ``series`` when ``cfg.record_series``). ``params`` is shared by the batch.
@@ -82,9 +96,14 @@ def make_runner(
     active human (free episodes), keyed by the episode's noise key; they enter the sensor like a hand.
     ``random_free_starts``: free episodes start from `free_start` (partial tasks to the same goal) -- for
     robot-branch training data that shows the way to the goal from anywhere near the path.
+    ``start_lead`` = (lo, hi) with hi > 0 (and not ``random_free_starts``): free episodes run the fixed task
+    with the reference started U(lo, hi) of the path ahead (`lead_start`), so they leave the start at once.
 
     ``params_axes``: the ``jax.vmap`` in_axes of ``params`` (default None: shared by the batch; e.g. a pytree
-    with 0 on the leaves that carry a leading episode axis, for a sweep with per-episode settings)."""
+    with 0 on the leaves that carry a leading episode axis, for a sweep with per-episode settings).
+    ``human_model``: the simulated human (default `human.DEFAULT`, the obstacle-avoiding one; e.g.
+    `human.goal_switch(...)`)."""
+    human_model = human.DEFAULT if human_model is None else human_model
     n_sub, n_tick, n_period = rollout._rates(cfg)
     m = ur5.make_model(cfg.ur5.n_obstacles, cfg.ur5) if mj_model is None else mj_model
     ix = ur5.ModelIndex(m)
@@ -120,7 +139,7 @@ def make_runner(
 
     def init(sc, params, key_noise, q, qd, f_sensor, r_ft):
         obs0 = observe(q, qd, f_sensor, r_ft, 0.0, sc.sensor_bias, jax.random.fold_in(key_noise, 0))
-        return controller.init(params, sc.task, obs0), human.init_state(ix.n_obstacles)
+        return controller.init(params, sc.task, obs0), human_model.init(ix.n_obstacles)
 
     def predict(sc, params, cstate, key_noise, k, q, qd, f_sensor, r_ft):
         t = k.astype(jnp.float32) * dt_c
@@ -132,7 +151,7 @@ def make_runner(
         obs = observe(q, qd, f_sensor, r_ft, t, sc.sensor_bias, jax.random.fold_in(key_noise, k))
         e0, e1 = geometry.capsule_ends(seen_pos, seen_mat, seen_size[:, 1])
         parts = human.RobotParts(jnp.stack([e0, e1], 1), seen_size[:, 0])
-        hstate, f_true, guiding, x_h = human.step(
+        hstate, f_true, guiding, x_h = human_model.step(
             sc.human, sc.plan, hstate, sc.task, t, obs.x, obs.xd, dt_c, parts
         )
         f_true = jnp.where(sc.human_active, f_true, 0.0)
@@ -179,8 +198,12 @@ def make_runner(
             k_scene, k_noise = split[:, 0], split[:, 1]
             sc = sample_b(k_scene, jnp.asarray(case, jnp.int32), jnp.asarray(with_human, bool))
             q0 = np.asarray(start_b(sc.task.start), np.float64)
-            if random_free_starts:
-                moved, p0 = jax.vmap(lambda k, t: free_start(jax.random.fold_in(k, 2**31 - 2), t))(
+            if random_free_starts or start_lead[1] > 0:
+                if random_free_starts:
+                    starter = free_start
+                else:
+                    starter = lambda k, t: lead_start(k, t, start_lead)  # noqa: E731
+                moved, p0 = jax.vmap(lambda k, t: starter(jax.random.fold_in(k, 2**31 - 2), t))(
                     k_noise, sc.task
                 )
                 free = ~np.asarray(sc.human_active)
@@ -314,6 +337,8 @@ def record(
     push_max: float = 0.0,
     random_free_starts: bool = False,
     first_index: int = 0,
+    start_lead: tuple[float, float] = (0.0, 0.0),
+    human_model: human.HumanModel | None = None,
 ):
     """`sim.record.record` with C MuJoCo physics: ``n_free`` free then ``n_avoid`` avoid episodes (episode i
     has key ``fold_in(key(seed), i)``, the MJX recorder's episodes), as a `data.phrc.PHRCRecording`.
@@ -321,7 +346,8 @@ def record(
     ``controller``/``params``: default the plain impedance controller with `ImpedanceConfig()` (the
     recordings' controller); pass another (e.g. DTRT under DCGT) to record closed-loop episodes.
     ``first_index``: the episodes are those of index first_index.. of the seed (a recording's continuation).
-    ``push_max``, ``random_free_starts``: see `make_runner` (free episodes only)."""
+    ``push_max``, ``random_free_starts``, ``start_lead``: see `make_runner` (free episodes only);
+    ``human_model``: see `make_runner` (record what it is in ``config_extra``)."""
     import dataclasses
     import json
 
@@ -343,7 +369,16 @@ def record(
     n = n_free + n_avoid
     keys = record_lib.episode_keys(seed, first_index + n)[first_index:]
     cases = np.array([scene_lib.CASE_FREE] * n_free + [scene_lib.CASE_AVOID] * n_avoid, np.int32)
-    run = make_runner(cfg, controller, push_max=push_max, random_free_starts=random_free_starts)
+    if not 0.0 <= start_lead[0] <= start_lead[1] < 1.0:
+        raise ValueError(f"start_lead must be 0 <= lo <= hi < 1 (fractions of the path), got {start_lead}")
+    run = make_runner(
+        cfg,
+        controller,
+        push_max=push_max,
+        random_free_starts=random_free_starts,
+        start_lead=start_lead,
+        human_model=human_model,
+    )
     parts = []
     for a in range(0, n, batch):
         idx = np.arange(a, min(a + batch, n))
@@ -363,6 +398,7 @@ def record(
         "trim_s": trim_s,
         "free_push_max_N": push_max,
         "random_free_starts": random_free_starts,
+        **({"start_lead": list(start_lead)} if start_lead[1] > 0 else {}),
         "episode_key": "fold_in(key(seed), index); free episodes first",
     }
     return record_lib.to_recording(ep, cfg, seed, trim_s, json.dumps(config, sort_keys=True))

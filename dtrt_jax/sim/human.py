@@ -32,7 +32,8 @@ Pure functions, per episode (vmap for batches); N obstacles per scene, inactive 
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from collections.abc import Callable
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -253,3 +254,72 @@ def step(
 
     lean = jnp.clip(state.lean + dt * lean_rate, 0.0, jnp.maximum(plan.amplitude, 0.0))
     return state._replace(lean=lean), f, guiding, x_h
+
+
+class HumanModel(NamedTuple):
+    """A simulated human for the runners: ``init(n_obstacles) -> state`` and ``step(params, plan, state,
+    task, t, x, xd, dt, parts) -> (state, f_h (3,), guiding (), x_h (3,))`` (the signature of `step`)."""
+
+    init: Callable[[int], Any]
+    step: Callable
+
+
+DEFAULT = HumanModel(init_state, step)
+"""the obstacle-avoiding human of this module"""
+
+
+class GoalSwitch(NamedTuple):
+    """A human who changes the task's goal mid-way (co-transportation, issue 8; `goal_switch`). Positions
+    in m, times in s, speeds in m/s; each () or (3,) float32."""
+
+    goal: jnp.ndarray
+    """(3,) the new goal"""
+    t_decide: jnp.ndarray
+    """the moment of decision; the human acts a reaction time later"""
+    speed: jnp.ndarray
+    """mean speed of the human's move to the new goal"""
+    passive_damping: jnp.ndarray
+    """before acting the human holds on passively: f_h = −c D_h xd with c this"""
+
+
+class SwitchState(NamedTuple):
+    """x0 (3,): the handle's position when the human starts to act; started () bool."""
+
+    x0: jnp.ndarray
+    started: jnp.ndarray
+
+
+def goal_switch(switch: GoalSwitch) -> HumanModel:
+    """The goal-switch human. From t_on = t_decide + reaction time the hand target is the minimum-jerk move
+    from the handle's position at t_on, x0, to the new goal over T = max(1, |goal − x0| / speed) s,
+
+        x_h(t) = x0 + s((t − t_on) / T) (goal − x0),
+        f_h = w sat(K_h (x_h − x) + D_h (xd_h − xd)) + (1 − w) (−c D_h xd),
+
+    with w = s((t − t_on) / ramp_in) blending from the passive hold (c = ``passive_damping``) into eq. 13;
+    ``guiding`` once w > 1e-4. The move starts from rest (xd_h = 0), so the human first stops the motion
+    the robot had and then leads to the new goal. ``plan`` and ``parts`` are unused."""
+
+    def init(n_obstacles: int) -> SwitchState:
+        del n_obstacles
+        return SwitchState(jnp.zeros((3,), jnp.float32), jnp.zeros((), bool))
+
+    def step_fn(params, plan, state: SwitchState, task, t, x, xd, dt, parts=None):
+        del plan, task, dt, parts
+        t_on = switch.t_decide + params.reaction_time
+        begin = (t >= t_on) & ~state.started
+        state = SwitchState(jnp.where(begin, x, state.x0), state.started | begin)
+        dist = jnp.sqrt(jnp.sum((switch.goal - state.x0) ** 2) + 1e-12)
+        move = jnp.maximum(1.0, dist / switch.speed)
+        x_h, xd_h, _ = minimum_jerk(state.x0, switch.goal, move, t - t_on)
+        x_h = jnp.where(state.started, x_h, x)
+        xd_h = jnp.where(state.started, xd_h, 0.0)
+        w_s, _, _ = smoothstep5((t - t_on) / params.ramp_in)
+        w = jnp.where(state.started, w_s, 0.0)
+        f = params.stiffness * (x_h - x) + params.damping * (xd_h - xd)
+        norm = jnp.sqrt(jnp.sum(f * f) + 1e-12)
+        f = f * jnp.minimum(1.0, params.force_limit / norm)
+        f_passive = -switch.passive_damping * params.damping * xd
+        return state, w * f + (1.0 - w) * f_passive, w > 1e-4, x_h
+
+    return HumanModel(init, step_fn)

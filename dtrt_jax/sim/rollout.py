@@ -153,10 +153,15 @@ def _rates(cfg: SimConfig) -> tuple[int, int, int]:
 
 
 def make_simulator(
-    cfg: SimConfig, controller: Controller, mj_model: mujoco.MjModel | None = None
+    cfg: SimConfig,
+    controller: Controller,
+    mj_model: mujoco.MjModel | None = None,
+    human_model: human.HumanModel | None = None,
 ) -> Simulator:
     """Build the model (or take ``mj_model``, made by `ur5.make_model`), put it on the default device and
-    return the pure episode functions closed over it."""
+    return the pure episode functions closed over it. ``human_model``: the simulated human (default
+    `human.DEFAULT`, the obstacle-avoiding human; e.g. `human.goal_switch(...)`)."""
+    human_model = human.DEFAULT if human_model is None else human_model
     n_sub, n_tick, n_period = _rates(cfg)
     mj_model = ur5.make_model(cfg.ur5.n_obstacles, cfg.ur5) if mj_model is None else mj_model
     ix = ur5.ModelIndex(mj_model)
@@ -213,7 +218,7 @@ def make_simulator(
         d = mjx.forward(mx, d)
         obs0 = observe(d, 0.0, sc.sensor_bias, jax.random.fold_in(key_noise, 0))
         cstate = controller.init(params, task, obs0)
-        hstate = human.init_state(n_obs)
+        hstate = human_model.init(n_obs)
         active = sc.obstacles.active
         acc0 = (
             jnp.asarray(1e3, jnp.float32),  # min clearance
@@ -250,7 +255,7 @@ def make_simulator(
             obs = observe(d, t, sc.sensor_bias, jax.random.fold_in(key_noise, k))
             e0, e1 = geometry.capsule_ends(d.geom_xpos[seen], d.geom_xmat[seen], seen_size[:, 1])
             parts = human.RobotParts(jnp.stack([e0, e1], 1), seen_size[:, 0])
-            hstate, f_true, guiding, x_h = human.step(
+            hstate, f_true, guiding, x_h = human_model.step(
                 sc.human, sc.plan, hstate, task, t, obs.x, obs.xd, dt_c, parts
             )
             f_true = jnp.where(sc.human_active, f_true, 0.0)

@@ -1,0 +1,374 @@
+"""Co-transportation with a change of goal (issue 8 item 1; paper §IV-C, Fig. 6).
+
+The robot and the human carry a payload (the paper's sheet: a mass rigidly on the handle, tared in the force
+sensor) from the start towards target A, the robot's task. At ``--t-decide`` s the human changes their mind
+(after their reaction time) and guides the load to target B instead (`sim.human.goal_switch`): the hand
+target becomes a minimum-jerk move from where the handle is to B at ~0.1 m/s, and
+f_h = sat(K_h (x_h − x) + D_h (xd_h − xd)); before that the human holds on passively (a damper of 0.3 D_h).
+Phase 1 = before the decision, phase 2 = the human's move to B, then the hold at B.
+
+One command, from recordings through trained models to the figure (each stage is skipped when its output
+is already on disk with the same settings; ``--redo`` forces all):
+
+1. record (C MuJoCo, `sim/cpu.py`): the robot branch's demonstrations towards A — ``--demos`` fixed-task
+   episodes under impedance control with a firm start (`cpu.lead_start`) and random pushes, plus
+   ``--partial`` partial tasks from random starts near the path (`cpu.free_start`); the human branch's
+   ``--demos`` guided demonstrations towards B in teach mode (impedance with zero stiffness: the robot
+   keeps the task's pace but yields to the human without a spring back to A);
+2. train DTRT's robot branch (free episodes) and human branch (the guided ones), `training.phrc`;
+3. evaluate DTRT under DCGT (the online estimator, `runtime`) and plain impedance control on ``--n`` fresh
+   random humans: θ, I_ASST, μ and W per phase, the final distances to A and B;
+4. ``results/cotransport.md|json`` beside the paper's claim (phase 1: θ > 90°, I_ASST ≈ 0; phase 2:
+   θ < 90°, I_ASST up) and ``results/fig6_cotransport.png``.
+
+    python experiments/cotransport.py                       # ~10 min on a 2-core CPU
+    python experiments/cotransport.py --checkpoint checkpoints/dtrt_cotransport   # shipped: evaluate only
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import platform
+import shutil
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from dtrt_jax import config as C
+from dtrt_jax import metrics, phrc_eval
+from dtrt_jax.fileio import enable_compilation_cache, write_text
+
+PAPER = {
+    "phase 1": "θ > 90°, I_ASST ≈ 0 (the robot leads to A, the human follows)",
+    "phase 2": "θ < 90°, I_ASST rises (the human guides to B, the robot assists)",
+}
+"""the paper's Fig. 6 claim (no numbers given)"""
+
+
+@dataclasses.dataclass(frozen=True)
+class Setup:
+    """The co-transportation task (positions in m, base frame; times in s)."""
+
+    start: tuple[float, float, float] = (0.45, -0.4, 0.25)
+    goal_a: tuple[float, float, float] = (0.45, 0.4, 0.25)
+    goal_b: tuple[float, float, float] = (0.25, 0.3, 0.25)
+    nominal_duration: float = 8.0
+    t_decide: float = 3.5
+    passive_damping: float = 0.3
+    human_speed: float = 0.1
+    """mean speed of the human's move to B, m/s"""
+    payload: float = 0.5
+    """kg on the handle (the carried sheet)"""
+    duration: float = 12.0
+
+
+def sim_config(s: Setup) -> C.SimConfig:
+    """No obstacles; the task S → A; the payload added to the handle's mass."""
+    base = C.SimConfig()
+    scene = dataclasses.replace(
+        base.scene, start=s.start, goal=s.goal_a, nominal_duration=s.nominal_duration, n_active=0
+    )
+    ur5 = dataclasses.replace(base.ur5, handle_mass=base.ur5.handle_mass + s.payload)
+    return dataclasses.replace(base, duration=s.duration, scene=scene, ur5=ur5, record_series=True)
+
+
+def human_model(s: Setup):
+    from dtrt_jax.sim import human
+
+    f32 = jnp.float32
+    sw = human.GoalSwitch(
+        jnp.asarray(s.goal_b, f32), f32(s.t_decide), f32(s.human_speed), f32(s.passive_damping)
+    )
+    return human.goal_switch(sw)
+
+
+def teach_controller(dt: float):
+    """Impedance with zero stiffness about the task's path (``teach mode``): M e'' + D e' = f_h."""
+    from dtrt_jax.control import impedance
+    from dtrt_jax.sim import controllers
+
+    return controllers.impedance_controller(dt), impedance.params_from_config(
+        C.ImpedanceConfig(stiffness=0.0)
+    )
+
+
+# --------------------------------------------------------------------------------------------------------
+# stages
+# --------------------------------------------------------------------------------------------------------
+
+
+def record(s: Setup, path: Path, demos: int, partial: int, seed: int):
+    """The training recordings (one NPZ): robot demonstrations to A, then guided demonstrations to B."""
+    from dtrt_jax.data import phrc, phrc_windows
+    from dtrt_jax.sim import cpu
+
+    cfg = sim_config(s)
+    dt = 1.0 / cfg.control_hz
+    tag = {"cotransport": recording_tag(s, demos, partial, seed)}
+    parts = [
+        cpu.record(cfg, demos, 0, seed=seed, batch=demos, trim_s=2.0, push_max=25.0, start_lead=(0.03, 0.15),
+                   config_extra=tag),
+        cpu.record(cfg, partial, 0, seed=seed + 1, batch=max(partial, 1), trim_s=2.0, push_max=25.0,
+                   random_free_starts=True, config_extra=tag),
+    ]  # fmt: skip
+    ctrl, params = teach_controller(dt)
+    parts.append(
+        cpu.record(
+            cfg, 0, demos, seed=seed + 2, batch=demos, trim_s=-1.0, controller=ctrl, params=params,
+            human_model=human_model(s),
+            config_extra={"controller": "teach mode (impedance, K = 0)", "human": "goal_switch", **tag},
+        )
+    )  # fmt: skip
+    rec = phrc_windows.concat(parts)
+    phrc.save(path, rec)
+    return rec
+
+
+def recording_tag(s: Setup, demos: int, partial: int, seed: int) -> str:
+    """What a recording was made from (stored in its config; a recording of other settings is not reused)."""
+    return json.dumps({"setup": dataclasses.asdict(s), "demos": demos, "partial": partial, "seed": seed})
+
+
+def train_config(robot_epochs: int = 300, human_epochs: int = 1500) -> C.PHRCTrainConfig:
+    """The main pHRC training config with more epochs: 15 demonstrations per target give ~5 (robot) and ~1.4
+    (human) optimiser steps per epoch at batch 256, so 100 epochs would be a few hundred steps."""
+    base = C.PHRCTrainConfig()
+    return dataclasses.replace(
+        base, robot_epochs=robot_epochs, train=dataclasses.replace(base.train, epochs=human_epochs)
+    )
+
+
+def train(rec, out: Path, ship: Path | None, time_limit_s: float | None):
+    from dtrt_jax.training import phrc as tp
+
+    res = tp.train_phrc(rec, out, train_config(), runs=("robot", "human"), time_limit_s=time_limit_s)
+    if ship is not None and all(r.get("done") for r in res.values()):
+        from dtrt_jax.training import checkpoint
+
+        for name in ("robot", "human"):
+            checkpoint.export_best(out / name, ship / name)
+    return res
+
+
+def evaluate(s: Setup, method: str, checkpoint: Path | None, n: int, seed: int):
+    """``n`` episodes of the switch task (fresh humans, seed ``seed``) -> numpy Episode."""
+    from dtrt_jax.control import impedance
+    from dtrt_jax.sim import controllers, cpu, scene
+
+    cfg = sim_config(s)
+    dt = 1.0 / cfg.control_hz
+    if method == "dtrt":
+        from dtrt_jax import runtime
+
+        ctrl, params = runtime.make_dtrt_controller(str(checkpoint), C.RuntimeConfig())
+    else:
+        ctrl, params = controllers.impedance_controller(dt), impedance.params_from_config(C.ImpedanceConfig())
+    run = cpu.make_runner(cfg, ctrl, human_model=human_model(s))
+    keys = phrc_eval.scene_keys(seed, n)
+    return run(keys, params, np.full((n,), scene.CASE_AVOID, np.int32), np.ones((n,), bool))
+
+
+def phase_masks(ep, s: Setup, dt: float) -> dict[str, np.ndarray]:
+    """(B, T) bool per phase: "p1" before the decision (the robot leads to A, the human holds on), "p2" the
+    human's move to B (from the first guided tick t_on, where the handle is at x0, for the move's
+    max(1, |B − x0| / speed) s, `sim.human.goal_switch`), "p3" after it (the human holds the load at B)."""
+    guiding = np.asarray(ep.series.guiding, bool)
+    x = np.asarray(ep.series.x, np.float64)
+    b, n = guiding.shape
+    t = np.arange(n) * dt
+    on = np.where(guiding.any(1), guiding.argmax(1), n)
+    x0 = x[np.arange(b), np.minimum(on, n - 1)]
+    move = np.maximum(1.0, np.linalg.norm(np.asarray(s.goal_b) - x0, axis=-1) / s.human_speed)
+    t_on, t_end = on * dt, on * dt + move
+    p1 = np.broadcast_to(t < s.t_decide, (b, n))
+    p2 = (t[None] >= t_on[:, None]) & (t[None] < t_end[:, None])
+    return {"p1": p1, "p2": p2, "p3": t[None] >= t_end[:, None]}
+
+
+def episode_metrics(ep, s: Setup, dt: float) -> dict:
+    """Per episode (B,): θ, I_ASST, μ, W and valid-sample counts per phase; final distances to A and B."""
+    se = ep.series
+    out = {}
+    for name, m in phase_masks(ep, s, dt).items():
+        r = metrics.phrc_summary(se.f_r, se.f_h, se.xd, dt, guided=m)
+        w, w_pos = metrics.human_work(se.f_h_true, se.xd, dt, mask=m)
+        for k in ("theta_deg", "i_asst", "mu_pct"):
+            out[f"{name}_{k}"] = np.where(np.asarray(r["n_valid"]) > 0, np.asarray(r[k], np.float64), np.nan)
+        out[f"{name}_n_valid"] = np.asarray(r["n_valid"], np.float64)
+        out[f"{name}_w"], out[f"{name}_w_pos"] = np.asarray(w, np.float64), np.asarray(w_pos, np.float64)
+    x_end = np.asarray(se.x[:, -1], np.float64)
+    out["dist_a_cm"] = 100 * np.linalg.norm(x_end - np.asarray(s.goal_a), axis=-1)
+    out["dist_b_cm"] = 100 * np.linalg.norm(x_end - np.asarray(s.goal_b), axis=-1)
+    out["collided"] = np.asarray(ep.outcome.collided, np.float64) * 100
+    return out
+
+
+FIELDS = (
+    ("p1_theta_deg", "phase 1 θ [deg]"),
+    ("p1_i_asst", "phase 1 I_ASST [N]"),
+    ("p1_mu_pct", "phase 1 μ [%]"),
+    ("p2_theta_deg", "phase 2 θ [deg]"),
+    ("p2_i_asst", "phase 2 I_ASST [N]"),
+    ("p2_mu_pct", "phase 2 μ [%]"),
+    ("p2_w", "phase 2 W [J]"),
+    ("p3_theta_deg", "hold at B θ [deg]"),
+    ("p3_i_asst", "hold at B I_ASST [N]"),
+    ("dist_b_cm", "end: distance to B [cm]"),
+    ("dist_a_cm", "end: distance to A [cm]"),
+)
+LABELS = {"dtrt": "DTRT", "impedance": "Impedance control"}
+
+
+def plot_fig6(eps: dict, s: Setup, dt: float, path: Path) -> Path:
+    """Paths (x–y) with A and B, and θ, I_ASST, κ over time for the first episode of each method."""
+    from dtrt_jax.plots import _plt, save_figure
+
+    plt = _plt()
+    fig, ax = plt.subplots(1, 4, figsize=(18, 4.2), gridspec_kw={"width_ratios": [1.3, 1, 1, 1]})
+    colors = {"dtrt": "tab:blue", "impedance": "tab:gray"}
+    for name, ep in eps.items():
+        se = ep.series
+        x = np.asarray(se.x[0])
+        t = np.arange(x.shape[0]) * dt
+        ax[0].plot(x[:, 1], x[:, 0], color=colors[name], label=LABELS[name])
+        f_r, f_h = np.asarray(se.f_r[0]), np.asarray(se.f_h[0])
+        valid = np.asarray(metrics.interaction_valid(f_r, f_h))
+        th = np.where(valid, np.asarray(metrics.interaction_angle(f_r, f_h)), np.nan)
+        ia = np.where(valid, np.sum(f_r * f_h, -1) / (np.linalg.norm(f_h, axis=-1) + 1e-9), np.nan)
+        ax[1].plot(t, th, ".", ms=1.5, color=colors[name], label=LABELS[name])
+        ax[2].plot(t, ia, ".", ms=1.5, color=colors[name], label=LABELS[name])
+        ax[3].plot(t, np.asarray(se.kappa[0]), color=colors[name], label=LABELS[name])
+    for lab, g in (("start", s.start), ("A", s.goal_a), ("B", s.goal_b)):
+        ax[0].plot(g[1], g[0], "k*" if lab != "start" else "ko", ms=9)
+        ax[0].annotate(lab, (g[1], g[0]), textcoords="offset points", xytext=(5, 5))
+    ax[0].set(xlabel="y [m]", ylabel="x [m]", title="paths (top view)", aspect="equal", ylim=(0.15, 0.55))
+    for a, ttl in zip(ax[1:], ("θ [deg]", "I_ASST [N]", "κ"), strict=True):
+        a.axvline(s.t_decide, color="k", ls="--", lw=0.8)
+        a.set(xlabel="t [s]", title=ttl)
+    ax[1].axhline(90, color="k", lw=0.5)
+    ax[2].axhline(0, color="k", lw=0.5)
+    ax[0].legend(fontsize=8)
+    fig.suptitle("Co-transportation: the robot leads to A; at the dashed line the human decides for B")
+    fig.tight_layout()
+    return save_figure(fig, path)
+
+
+def write_results(agg: dict, meta: dict, out: Path) -> list[Path]:
+    lines = [
+        "# Co-transportation with a change of goal (simulation; paper Fig. 6)",
+        "",
+        f"{meta['n']} episodes per method (fresh random humans, seed {meta['seed']}), {meta['setup']['duration']} s each, "
+        f"C MuJoCo physics; payload {meta['setup']['payload']} kg on the handle. Robot's task: start → A; the human "
+        f"decides for B at t = {meta['setup']['t_decide']} s (+ reaction time) and guides there. Phase 1 = before the "
+        "decision (the robot leads to A, the human holds on), phase 2 = the human's move to B, then the human holds the load at B; θ, I_ASST, μ over samples with |f_h| > 1 N and |f_r| > 0.1 N. "
+        "Mean ± 95% CI (Student t).",
+        "",
+        "| method | " + " | ".join(lab for _, lab in FIELDS) + " |",
+        "|---|" + "---|" * len(FIELDS),
+    ]
+    for name, a in agg.items():
+        lines.append(f"| {LABELS[name]} | " + " | ".join(phrc_eval.fmt(a[k]) for k, _ in FIELDS) + " |")
+    lines += [
+        "",
+        "Paper (real UR5, no numbers): " + "; ".join(f"{k}: {v}" for k, v in PAPER.items()) + ".",
+        "",
+    ]
+    lines += [f"Training: {meta.get('training', 'shipped checkpoint')}.", ""]
+    md = write_text(out / "cotransport.md", "\n".join(lines) + "\n")
+    js = write_text(
+        out / "cotransport.json", json.dumps({"meta": meta, "results": agg}, indent=2, default=float)
+    )
+    return [md, js]
+
+
+def main(argv=None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--demos", type=int, default=15, help="demonstrations per target (the paper's 15)")
+    ap.add_argument("--partial", type=int, default=45, help="extra partial robot demonstrations to A")
+    ap.add_argument("--n", type=int, default=16, help="evaluation episodes per method")
+    ap.add_argument("--seed", type=int, default=0, help="recording seed (evaluation uses seed + 1000)")
+    ap.add_argument("--t-decide", type=float, default=Setup.t_decide)
+    ap.add_argument("--payload", type=float, default=Setup.payload)
+    ap.add_argument("--data", type=Path, default=Path("data/cotransport.npz"))
+    ap.add_argument("--runs", type=Path, default=Path("runs/cotransport"))
+    ap.add_argument("--checkpoint", type=Path, default=None,
+                    help="evaluate this DTRT checkpoint directory (robot/, human/) instead of recording and training")  # fmt: skip
+    ap.add_argument("--ship", type=Path, default=Path("checkpoints/dtrt_cotransport"))
+    ap.add_argument("--out", type=Path, default=Path("results"))
+    ap.add_argument("--redo", action="store_true", help="record and train again even if the outputs exist")
+    args = ap.parse_args(argv)
+    if args.demos < 3 or args.n < 1 or args.partial < 0:
+        ap.error("--demos must be >= 3 (train/validation/test split), --n >= 1, --partial >= 0")
+    enable_compilation_cache()
+    s = Setup(t_decide=args.t_decide, payload=args.payload)
+    times, training = {}, None
+    ckpt = args.checkpoint
+    if ckpt is None:
+        from dtrt_jax.data import phrc
+
+        t0 = time.perf_counter()
+        tag = json.dumps(recording_tag(s, args.demos, args.partial, args.seed))  # as embedded in rec.config
+        rec = None if args.redo or not args.data.exists() else phrc.load(args.data)
+        if rec is not None and tag not in rec.config:
+            print(f"{args.data} was recorded with other settings: recording again")
+            rec = None
+        if rec is None:
+            print(f"recording {3 * args.demos + args.partial} episodes -> {args.data}")
+            rec = record(s, args.data, args.demos, args.partial, args.seed)
+            if args.runs.exists():  # runs of an older recording: train afresh
+                shutil.rmtree(args.runs)
+        else:
+            print(f"using the recording {args.data} (--redo records again)")
+        times["record_s"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        res = train(rec, args.runs, args.ship, None)
+        times["train_s"] = time.perf_counter() - t0
+        training = {
+            n: {k: r.get(k) for k in ("steps", "done", "test", "n_train_sequences")} for n, r in res.items()
+        }
+        for n, r in res.items():
+            print(
+                f"{n}: {r.get('steps')} steps, test ML ADE {r.get('test', {}).get('ml_ade_mm', float('nan')):.3f} mm"
+            )
+        ckpt = args.ship
+    cfg = sim_config(s)
+    dt = 1.0 / cfg.control_hz
+    eps, agg = {}, {}
+    for name in ("dtrt", "impedance"):
+        t0 = time.perf_counter()
+        eps[name] = evaluate(s, name, ckpt, args.n, args.seed + 1000)
+        times[f"eval_{name}_s"] = time.perf_counter() - t0
+        per = episode_metrics(eps[name], s, dt)
+        agg[name] = {k: phrc_eval.mean_ci(v) for k, v in per.items()}
+        a = agg[name]
+        print(
+            f"{LABELS[name]:18s} phase 1 θ {phrc_eval.fmt(a['p1_theta_deg'])} I_ASST {phrc_eval.fmt(a['p1_i_asst'])} | "
+            f"phase 2 θ {phrc_eval.fmt(a['p2_theta_deg'])} I_ASST {phrc_eval.fmt(a['p2_i_asst'])} | "
+            f"end to B {phrc_eval.fmt(a['dist_b_cm'])} cm"
+        )
+    meta = {
+        "what": "issue 8 item 1: co-transportation with a change of goal",
+        "n": args.n,
+        "seed": args.seed + 1000,
+        "setup": dataclasses.asdict(s),
+        "checkpoint": str(ckpt),
+        "training": training or "shipped checkpoint",
+        "seconds": times,
+        "machine": {"device": str(jax.devices()[0].device_kind), "cpu_count": os.cpu_count(),
+                    "platform": platform.platform()},
+    }  # fmt: skip
+    written = write_results(agg, meta, args.out)
+    written.append(plot_fig6(eps, s, dt, args.out / "fig6_cotransport.png"))
+    for p in written:
+        print(f"wrote {p}")
+    return {"meta": meta, "results": agg}
+
+
+if __name__ == "__main__":
+    main()
