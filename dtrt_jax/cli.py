@@ -658,9 +658,10 @@ class PHRCRecord:
     free_random_late: int = 120
     """more partial tasks from random starts (seed 201), appended after the avoid episodes (so the avoid
     episodes keep their indices, and every split of them, when these are added)"""
-    start_lead: tuple[float, float] = (0.0, 0.0)
+    start_lead: tuple[float, float] = (0.03, 0.15)
     """the fixed-task free episodes' reference starts U(lo, hi) of the path ahead, so the arm leaves the start
-    at once instead of resting through the minimum-jerk path's slow first second (0 0: off)"""
+    at once instead of resting through the minimum-jerk path's slow first second (0 0: off, the recordings
+    before the start fix; then the robot branch cannot tell at rest at the start whether to leave)"""
     push_max: float = 25.0
     batch: int = 100
     trim: float = 2.0

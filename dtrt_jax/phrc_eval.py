@@ -317,9 +317,18 @@ def write_tables(results: dict, out: Path, meta: dict, title: str = "pHRC assist
     ]  # fmt: skip
     for n in names:
         r = results[n]["aggregate"]
+        seeds = results[n].get("per_seed", [])
+        label = M.LABELS[n] + (f" ({len(seeds)} training seeds pooled)" if seeds else "")
         lines.append(
-            f"| {M.LABELS[n]} | {results[n]['episodes']} | " + " | ".join(fmt(r[k]) for k, _ in FIELDS) + " |"
+            f"| {label} | {results[n]['episodes']} | " + " | ".join(fmt(r[k]) for k, _ in FIELDS) + " |"
         )
+        for s in seeds:
+            a = s["aggregate"]
+            lines.append(
+                f"| &nbsp;&nbsp;{M.LABELS[n]} `{s['dir']}` | {s['episodes']} | "
+                + " | ".join(fmt(a[k]) for k, _ in FIELDS)
+                + " |"
+            )
     lines += [
         "",
         "Paper (real UR5, DESIGN §9):",
@@ -342,6 +351,10 @@ def write_tables(results: dict, out: Path, meta: dict, title: str = "pHRC assist
         for k, _ in FIELDS:
             r = results[n]["aggregate"][k]
             rows.append(f"{n},{k},{r['mean']:.6g},{r['ci']:.6g},{r['n']}")
+        for s in results[n].get("per_seed", []):
+            for k, _ in FIELDS:
+                r = s["aggregate"][k]
+                rows.append(f"{n}@{s['dir']},{k},{r['mean']:.6g},{r['ci']:.6g},{r['n']}")
     csv = write_text(out / "phrc_metrics.csv", "\n".join(rows) + "\n")
     js = write_text(
         out / "phrc_metrics.json", json.dumps({"meta": meta, "paper": PAPER, "results": results}, indent=1)

@@ -156,22 +156,27 @@ def train(rec, out: Path, ship: Path | None, time_limit_s: float | None):
     return res
 
 
-def evaluate(s: Setup, method: str, checkpoint: Path | None, n: int, seed: int):
-    """``n`` episodes of the switch task (fresh humans, seed ``seed``) -> numpy Episode."""
+def run_episodes(cfg, human, method: str, checkpoint: Path | None, n: int, seed: int, path=None):
+    """``n`` episodes (keys of ``seed``) of DTRT under DCGT from ``checkpoint`` or of plain impedance control
+    about ``path`` (default the task's minimum-jerk path), with the simulated ``human`` -> numpy Episode."""
     from dtrt_jax.control import impedance
     from dtrt_jax.sim import controllers, cpu, scene
 
-    cfg = sim_config(s)
-    dt = 1.0 / cfg.control_hz
     if method == "dtrt":
         from dtrt_jax import runtime
 
         ctrl, params = runtime.make_dtrt_controller(str(checkpoint), C.RuntimeConfig())
     else:
-        ctrl, params = controllers.impedance_controller(dt), impedance.params_from_config(C.ImpedanceConfig())
-    run = cpu.make_runner(cfg, ctrl, human_model=human_model(s))
+        ctrl = controllers.impedance_controller(1.0 / cfg.control_hz, path)
+        params = impedance.params_from_config(C.ImpedanceConfig())
+    run = cpu.make_runner(cfg, ctrl, human_model=human)
     keys = phrc_eval.scene_keys(seed, n)
     return run(keys, params, np.full((n,), scene.CASE_AVOID, np.int32), np.ones((n,), bool))
+
+
+def evaluate(s: Setup, method: str, checkpoint: Path | None, n: int, seed: int):
+    """``n`` episodes of the switch task (fresh humans, seed ``seed``) -> numpy Episode."""
+    return run_episodes(sim_config(s), human_model(s), method, checkpoint, n, seed)
 
 
 def phase_masks(ep, s: Setup, dt: float) -> dict[str, np.ndarray]:
@@ -287,82 +292,115 @@ def write_results(agg: dict, meta: dict, out: Path) -> list[Path]:
     return [md, js]
 
 
-def main(argv=None) -> dict:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--demos", type=int, default=15, help="demonstrations per target (the paper's 15)")
-    ap.add_argument("--partial", type=int, default=45, help="extra partial robot demonstrations to A")
-    ap.add_argument("--n", type=int, default=16, help="evaluation episodes per method")
+def add_stage_args(ap: argparse.ArgumentParser, name: str, partial_help: str, n_default: int) -> None:
+    """The record/train/evaluate options shared with experiments/drawing.py (``name``: file stem)."""
+    ap.add_argument(
+        "--demos", type=int, default=15, help="demonstrations per target / figure (the paper's 15)"
+    )
+    ap.add_argument("--partial", type=int, default=45, help=partial_help)
+    ap.add_argument("--n", type=int, default=n_default, help="evaluation episodes per method")
     ap.add_argument("--seed", type=int, default=0, help="recording seed (evaluation uses seed + 1000)")
-    ap.add_argument("--t-decide", type=float, default=Setup.t_decide)
-    ap.add_argument("--payload", type=float, default=Setup.payload)
-    ap.add_argument("--data", type=Path, default=Path("data/cotransport.npz"))
-    ap.add_argument("--runs", type=Path, default=Path("runs/cotransport"))
+    ap.add_argument("--data", type=Path, default=Path(f"data/{name}.npz"))
+    ap.add_argument("--runs", type=Path, default=Path(f"runs/{name}"))
     ap.add_argument("--checkpoint", type=Path, default=None,
                     help="evaluate this DTRT checkpoint directory (robot/, human/) instead of recording and training")  # fmt: skip
-    ap.add_argument("--ship", type=Path, default=Path("checkpoints/dtrt_cotransport"))
+    ap.add_argument("--ship", type=Path, default=Path(f"checkpoints/dtrt_{name}"))
     ap.add_argument("--out", type=Path, default=Path("results"))
     ap.add_argument("--redo", action="store_true", help="record and train again even if the outputs exist")
-    args = ap.parse_args(argv)
+
+
+def check_stage_args(ap: argparse.ArgumentParser, args) -> None:
     if args.demos < 3 or args.n < 1 or args.partial < 0:
         ap.error("--demos must be >= 3 (train/validation/test split), --n >= 1, --partial >= 0")
-    enable_compilation_cache()
-    s = Setup(t_decide=args.t_decide, payload=args.payload)
-    times, training = {}, None
-    ckpt = args.checkpoint
-    if ckpt is None:
-        from dtrt_jax.data import phrc
 
-        t0 = time.perf_counter()
-        tag = json.dumps(recording_tag(s, args.demos, args.partial, args.seed))  # as embedded in rec.config
-        rec = None if args.redo or not args.data.exists() else phrc.load(args.data)
-        if rec is not None and tag not in rec.config:
-            print(f"{args.data} was recorded with other settings: recording again")
-            rec = None
-        if rec is None:
-            print(f"recording {3 * args.demos + args.partial} episodes -> {args.data}")
-            rec = record(s, args.data, args.demos, args.partial, args.seed)
-            if args.runs.exists():  # runs of an older recording: train afresh
-                shutil.rmtree(args.runs)
-        else:
-            print(f"using the recording {args.data} (--redo records again)")
-        times["record_s"] = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        res = train(rec, args.runs, args.ship, None)
-        times["train_s"] = time.perf_counter() - t0
-        training = {
-            n: {k: r.get(k) for k in ("steps", "done", "test", "n_train_sequences")} for n, r in res.items()
-        }
-        for n, r in res.items():
-            print(
-                f"{n}: {r.get('steps')} steps, test ML ADE {r.get('test', {}).get('ml_ade_mm', float('nan')):.3f} mm"
-            )
-        ckpt = args.ship
-    cfg = sim_config(s)
-    dt = 1.0 / cfg.control_hz
+
+def record_and_train(args, tag: str, record_fn) -> tuple[Path, object, dict]:
+    """The first two stages: the recording ``args.data`` (made by ``record_fn()`` when missing, asked for
+    with --redo, or made under other settings: ``tag`` is not in its config), then both branches trained
+    into ``args.runs`` (afresh after a new recording) and shipped to ``args.ship``. With --checkpoint both
+    are skipped. Returns (checkpoint dir, training summary, stage seconds)."""
+    from dtrt_jax.data import phrc
+
+    if args.checkpoint is not None:
+        return args.checkpoint, "shipped checkpoint", {}
+    times = {}
+    t0 = time.perf_counter()
+    embedded = json.dumps(tag)  # as it appears inside the recording's JSON config
+    rec = None if args.redo or not args.data.exists() else phrc.load(args.data)
+    if rec is not None and embedded not in rec.config:
+        print(f"{args.data} was recorded with other settings: recording again")
+        rec = None
+    if rec is None:
+        print(f"recording -> {args.data}")
+        rec = record_fn()
+        if args.runs.exists():  # runs of an older recording: train afresh
+            shutil.rmtree(args.runs)
+    else:
+        print(f"using the recording {args.data} (--redo records again)")
+    times["record_s"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    res = train(rec, args.runs, args.ship, None)
+    times["train_s"] = time.perf_counter() - t0
+    training = {
+        n: {k: r.get(k) for k in ("steps", "done", "test", "n_train_sequences")} for n, r in res.items()
+    }
+    for n, r in res.items():
+        print(
+            f"{n}: {r.get('steps')} steps, test ML ADE {r.get('test', {}).get('ml_ade_mm', float('nan')):.3f} mm"
+        )
+    return args.ship, training, times
+
+
+def evaluate_both(args, ckpt: Path, times: dict, evaluate_fn, metrics_fn, line_fn) -> tuple[dict, dict]:
+    """DTRT then impedance control on ``args.n`` episodes (seed + 1000): numpy Episodes and {field:
+    mean_ci} per method; each evaluation's seconds into ``times``; ``line_fn(aggregate)`` is printed."""
     eps, agg = {}, {}
     for name in ("dtrt", "impedance"):
         t0 = time.perf_counter()
-        eps[name] = evaluate(s, name, ckpt, args.n, args.seed + 1000)
+        eps[name] = evaluate_fn(name, ckpt, args.n, args.seed + 1000)
         times[f"eval_{name}_s"] = time.perf_counter() - t0
-        per = episode_metrics(eps[name], s, dt)
-        agg[name] = {k: phrc_eval.mean_ci(v) for k, v in per.items()}
-        a = agg[name]
-        print(
-            f"{LABELS[name]:18s} phase 1 θ {phrc_eval.fmt(a['p1_theta_deg'])} I_ASST {phrc_eval.fmt(a['p1_i_asst'])} | "
-            f"phase 2 θ {phrc_eval.fmt(a['p2_theta_deg'])} I_ASST {phrc_eval.fmt(a['p2_i_asst'])} | "
-            f"end to B {phrc_eval.fmt(a['dist_b_cm'])} cm"
-        )
-    meta = {
-        "what": "issue 8 item 1: co-transportation with a change of goal",
+        agg[name] = {k: phrc_eval.mean_ci(v) for k, v in metrics_fn(eps[name]).items()}
+        print(f"{LABELS[name]:18s} {line_fn(agg[name])}")
+    return eps, agg
+
+
+def run_meta(what: str, args, s, ckpt: Path, training, times: dict) -> dict:
+    return {
+        "what": what,
         "n": args.n,
         "seed": args.seed + 1000,
         "setup": dataclasses.asdict(s),
         "checkpoint": str(ckpt),
-        "training": training or "shipped checkpoint",
+        "training": training,
         "seconds": times,
         "machine": {"device": str(jax.devices()[0].device_kind), "cpu_count": os.cpu_count(),
                     "platform": platform.platform()},
     }  # fmt: skip
+
+
+def main(argv=None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_stage_args(ap, "cotransport", "extra partial robot demonstrations to A", 16)
+    ap.add_argument("--t-decide", type=float, default=Setup.t_decide)
+    ap.add_argument("--payload", type=float, default=Setup.payload)
+    args = ap.parse_args(argv)
+    check_stage_args(ap, args)
+    enable_compilation_cache()
+    s = Setup(t_decide=args.t_decide, payload=args.payload)
+    tag = recording_tag(s, args.demos, args.partial, args.seed)
+    ckpt, training, times = record_and_train(
+        args, tag, lambda: record(s, args.data, args.demos, args.partial, args.seed)
+    )
+    dt = 1.0 / sim_config(s).control_hz
+    fmt = phrc_eval.fmt
+    eps, agg = evaluate_both(
+        args, ckpt, times,
+        lambda name, c, n, seed: evaluate(s, name, c, n, seed),
+        lambda ep: episode_metrics(ep, s, dt),
+        lambda a: f"phase 1 θ {fmt(a['p1_theta_deg'])} I_ASST {fmt(a['p1_i_asst'])} | phase 2 θ "
+        f"{fmt(a['p2_theta_deg'])} I_ASST {fmt(a['p2_i_asst'])} | end to B {fmt(a['dist_b_cm'])} cm",
+    )  # fmt: skip
+    meta = run_meta("issue 8 item 1: co-transportation with a change of goal", args, s, ckpt, training, times)
     written = write_results(agg, meta, args.out)
     written.append(plot_fig6(eps, s, dt, args.out / "fig6_cotransport.png"))
     for p in written:

@@ -63,8 +63,11 @@ def _scene_path(out: Path, name: str, seed: int) -> Path:
     return out / "phrc_metrics_chunks" / f"{name}_s{seed}_scene.npz"
 
 
-def run_method(name: str, args, out: Path, log=print, t_start: float | None = None) -> list[Path]:
-    method = M.make_method(name, seed=args.seed, **_dirs(args))
+def run_method(name: str, args, out: Path, log=print, t_start: float | None = None, k: int = 0) -> list[Path]:
+    """Run (or resume) ``name``'s chunks; for DTRT, ``k`` picks the k-th ``--dtrt-dir`` (training seed),
+    whose chunks are named `seed_tag` (``dtrt`` for the first, ``dtrt_<k>`` after)."""
+    method = M.make_method(name, seed=args.seed, **_dirs(args, k))
+    tag = seed_tag(name, k)
     sim_cfg = M.sim_config(name, C.SimConfig(duration=args.duration, record_series=True))
     dt = 1.0 / sim_cfg.control_hz
     keys_all = E.scene_keys(args.seed, args.n)
@@ -77,29 +80,57 @@ def run_method(name: str, args, out: Path, log=print, t_start: float | None = No
             runner = E.make_runner(sim_cfg, method, args.backend)
         ep = E.run_avoid(runner, keys_all[idx])
         if start == 0:
-            save_npz(_scene_path(out, name, args.seed), **E.scene_record(name, ep, 0))
+            save_npz(_scene_path(out, tag, args.seed), **E.scene_record(name, ep, 0))
         return episode_metrics(ep, dt)
 
     try:
         paths = E.run_chunks(
-            args.n, args.chunk, lambda s: _chunk_path(out, name, args.seed, s), fp, compute,
-            args.deadline_s, t_start or 0.0, log=lambda m: log(f"{name}: {m}"),
+            args.n, args.chunk, lambda s: _chunk_path(out, tag, args.seed, s), fp, compute,
+            args.deadline_s, t_start or 0.0, log=lambda m: log(f"{tag}: {m}"),
         )  # fmt: skip
     except ValueError as e:
-        raise SystemExit(f"{name}: {e}") from None
+        raise SystemExit(f"{tag}: {e}") from None
     return paths
 
 
-def _dirs(args) -> dict:
+def seed_tag(name: str, k: int) -> str:
+    return name if k == 0 else f"{name}_{k}"
+
+
+def _dirs(args, k: int = 0) -> dict:
     return {
         "ma_cheng_dir": args.ma_cheng_dir,
         "franceschi_dir": args.franceschi_dir,
-        "dtrt_dir": args.dtrt_dir,
+        "dtrt_dir": args.dtrt_dir[k],
     }
+
+
+def n_seeds(name: str, args) -> int:
+    return len(args.dtrt_dir) if name == "dtrt" else 1
 
 
 def load_chunks(out: Path, name: str, seed: int) -> dict | None:
     return E.load_chunks(sorted((out / "phrc_metrics_chunks").glob(f"{name}_s{seed}_[0-9]*.npz")))
+
+
+def method_results(out: Path, name: str, args) -> dict | None:
+    """{episodes, run_seconds, aggregate} of ``name`` from its chunks; for several DTRT training seeds the
+    episodes of all seeds pooled, and ``per_seed`` [{dir, episodes, aggregate}] beside."""
+    pers = [load_chunks(out, seed_tag(name, k), args.seed) for k in range(n_seeds(name, args))]
+    if any(p is None for p in pers):
+        return None
+    pooled = {k: np.concatenate([p[k] for p in pers], -1) for k in pers[0] if k != "seconds"}
+    res = {
+        "episodes": int(pooled["index"].size),
+        "run_seconds": float(sum(p["seconds"] for p in pers)),
+        "aggregate": aggregate(pooled),
+    }
+    if len(pers) > 1:
+        res["per_seed"] = [
+            {"dir": d, "episodes": int(p["index"].size), "aggregate": aggregate(p)}
+            for d, p in zip(args.dtrt_dir, pers, strict=True)
+        ]
+    return res
 
 
 # --------------------------------------------------------------------------------------------------------
@@ -134,7 +165,11 @@ def main(argv=None) -> dict:
     )  # fmt: skip
     ap.add_argument("--ma-cheng-dir", default="checkpoints/ma_cheng_phrc")
     ap.add_argument("--franceschi-dir", default="checkpoints/franceschi_phrc")
-    ap.add_argument("--dtrt-dir", default="checkpoints/dtrt_phrc")
+    ap.add_argument(
+        "--dtrt-dir", nargs="+", default=["checkpoints/dtrt_phrc"],
+        help="DTRT checkpoint directories (robot/, human/), one per training seed: the episodes of all are "
+        "pooled in the DTRT row and each seed gets a row of its own",
+    )  # fmt: skip
     ap.add_argument("--aggregate-only", action="store_true")
     ap.add_argument(
         "--deadline-s", type=float, default=None,
@@ -151,22 +186,18 @@ def main(argv=None) -> dict:
     t_start = time.perf_counter()
     if not args.aggregate_only:
         for name in args.methods:
-            ok, why = M.available(name, **_dirs(args))
-            if not ok:
-                skipped[name] = why
-                print(f"skipping {name}: {why}")
-                continue
-            run_method(name, args, out, t_start=t_start)
+            for k in range(n_seeds(name, args)):
+                ok, why = M.available(name, **_dirs(args, k))
+                if not ok:
+                    skipped[seed_tag(name, k)] = why
+                    print(f"skipping {seed_tag(name, k)}: {why}")
+                    continue
+                run_method(name, args, out, t_start=t_start, k=k)
     results = {}
     for name in args.methods:
-        per = load_chunks(out, name, args.seed)
-        if per is None:
-            continue
-        results[name] = {
-            "episodes": int(per["index"].size),
-            "run_seconds": per["seconds"],
-            "aggregate": aggregate(per),
-        }
+        r = method_results(out, name, args)
+        if r is not None:
+            results[name] = r
     machine = {
         "device": str(jax.devices()[0].device_kind),
         "backend": jax.default_backend(),
@@ -182,6 +213,7 @@ def main(argv=None) -> dict:
         "backend": args.backend,
         "machine": machine,
         "skipped": skipped,
+        "dtrt_dirs": list(args.dtrt_dir),
         "specs": {n: M.SPECS[n] for n in results},
         "config": {
             "sim": dataclasses.asdict(C.SimConfig(duration=args.duration)),

@@ -48,6 +48,7 @@ def main(argv=None) -> dict:
     ap.add_argument("--baseline", default="checkpoints/dtrt_phrc_impedance_only_human")
     ap.add_argument("--out", default="runs/phrc_cl/human")
     ap.add_argument("--results", default="results")
+    ap.add_argument("--seed", type=int, default=0, help="training seed (the shipped branch: 0)")
     a = ap.parse_args(argv)
     enable_compilation_cache()
     cfg = C.PHRCTrainConfig()
@@ -60,7 +61,9 @@ def main(argv=None) -> dict:
         tp.phrc_windows.make_dataset(rec_imp, "human", cfg.window).n_train_sequences // cfg.train.batch_size
     )
     spe = ds.n_train_sequences // cfg.train.batch_size
-    tcfg = dataclasses.replace(cfg.train, epochs=max(1, round(cfg.train.epochs * base_spe / spe)))
+    tcfg = dataclasses.replace(
+        cfg.train, epochs=max(1, round(cfg.train.epochs * base_spe / spe)), seed=a.seed
+    )
     r = train.train(model, model_cfg, tcfg, ds, a.out, data_info=info)
     w_cl = episode_windows(rec_cl, cl_test, cfg.window)
     report = {

@@ -431,7 +431,7 @@ def test_phrc_metrics_refuses_a_chunk_of_another_configuration(tmp_path):
     exp = _load_experiment()
     args = argparse.Namespace(
         seed=7, n=2, chunk=2, duration=0.1, backend="cpu", deadline_s=None,
-        ma_cheng_dir="-", franceschi_dir="-", dtrt_dir="-",
+        ma_cheng_dir="-", franceschi_dir="-", dtrt_dir=["-"],
     )  # fmt: skip
     path = exp._chunk_path(tmp_path, "impedance", 7, 0)
     path.parent.mkdir(parents=True)
@@ -439,3 +439,27 @@ def test_phrc_metrics_refuses_a_chunk_of_another_configuration(tmp_path):
         np.savez(path, index=np.arange(2), **stored)
         with pytest.raises(SystemExit, match="impedance_s7_000000.npz: made with another configuration"):
             exp.run_method("impedance", args, tmp_path, log=lambda *a: None)
+
+
+def test_phrc_metrics_pools_dtrt_training_seeds(tmp_path):
+    """With several --dtrt-dir, each seed's chunks (``dtrt``, ``dtrt_1``, ...) are pooled in the DTRT row
+    and kept per seed: checked against numpy on hand-written chunk files."""
+    import argparse
+
+    exp = _load_experiment()
+    args = argparse.Namespace(seed=3, dtrt_dir=["a", "b"])
+    rng = np.random.default_rng(0)
+    vals = {}
+    for k, n in ((0, 4), (1, 3)):
+        per = {key: rng.normal(size=n) for key, _ in exp.FIELDS}
+        vals[k] = per
+        path = exp._chunk_path(tmp_path, exp.seed_tag("dtrt", k), 3, 0)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        np.savez(path, index=np.arange(n), seconds=np.float64(1.5), fingerprint=np.asarray("x"), **per)
+    r = exp.method_results(tmp_path, "dtrt", args)
+    assert r["episodes"] == 7 and r["run_seconds"] == pytest.approx(3.0)
+    pooled = np.concatenate([vals[0]["w"], vals[1]["w"]])
+    assert r["aggregate"]["w"]["mean"] == pytest.approx(pooled.mean())
+    assert [s["dir"] for s in r["per_seed"]] == ["a", "b"]
+    assert r["per_seed"][1]["aggregate"]["w"]["mean"] == pytest.approx(vals[1]["w"].mean())
+    assert exp.method_results(tmp_path, "dtrt", argparse.Namespace(seed=3, dtrt_dir=["a", "b", "c"])) is None

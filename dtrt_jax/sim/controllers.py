@@ -34,22 +34,29 @@ class ImpedanceControllerState(NamedTuple):
     """(Phi (3, 2, 2), Gamma (3, 2)) of the reference model, computed once per episode from the params"""
 
 
-def impedance_controller(dt: float) -> Controller:
+def nominal_path(task: Task, t: jnp.ndarray) -> tuple[jnp.ndarray, jnp.ndarray, jnp.ndarray]:
+    """The task's minimum-jerk path start -> goal: position, velocity, acceleration (3,) at time t."""
+    return impedance.minimum_jerk(task.start, task.goal, task.duration, t)
+
+
+def impedance_controller(dt: float, path: Callable | None = None) -> Controller:
     """Plain impedance control; params = `control.impedance.ImpedanceParams` (traced leaves).
 
     x_cmd(t + dt) = x_ref(t + dt) + e(t + dt), with e from the exact ZOH step of the reference model driven
-    by the measured f_h; f_r = -(K e + D e'); kappa = 0.
+    by the measured f_h; f_r = -(K e + D e'); kappa = 0. ``path(task, t) -> (x, xd, xdd)`` is the reference
+    (default `nominal_path`; e.g. a circle for the drawing experiment).
     """
+    path = nominal_path if path is None else path
 
     def init(params, task: Task, obs0: Observation):
-        x_ref0, _, _ = impedance.minimum_jerk(task.start, task.goal, task.duration, obs0.t)
+        x_ref0, _, _ = path(task, obs0.t)
         transition = impedance.discretise(params, dt)
         return ImpedanceControllerState(task, impedance.init_state(obs0.x - x_ref0), transition)
 
     def step(params, state: ImpedanceControllerState, obs: Observation):
         task = state.task
-        x_ref, _, _ = impedance.minimum_jerk(task.start, task.goal, task.duration, obs.t)
-        x_next, _, _ = impedance.minimum_jerk(task.start, task.goal, task.duration, obs.t + dt)
+        x_ref, _, _ = path(task, obs.t)
+        x_next, _, _ = path(task, obs.t + dt)
         model, f_r = impedance.step(params, state.model, obs.f_h, dt, state.transition)
         cmd = Command(x_cmd=x_next + model.e, f_r=f_r, kappa=jnp.zeros((), obs.x.dtype), x_ref=x_ref)
         return state._replace(model=model), cmd

@@ -88,6 +88,7 @@ def make_runner(
     params_axes=None,
     start_lead: tuple[float, float] = (0.0, 0.0),
     human_model: human.HumanModel | None = None,
+    free_starter: Callable | None = None,
 ) -> Callable:
     """``run(keys (B,), params, case (B,) int, with_human (B,) bool) -> rollout.Episode`` (numpy arrays with
     a leading batch axis; ``series`` when ``cfg.record_series``). ``params`` is shared by the batch.
@@ -101,6 +102,8 @@ def make_runner(
 
     ``params_axes``: the ``jax.vmap`` in_axes of ``params`` (default None: shared by the batch; e.g. a pytree
     with 0 on the leaves that carry a leading episode axis, for a sweep with per-episode settings).
+    ``free_starter(key, task) -> (task, p0 (3,))``: how free episodes start (overrides ``random_free_starts``
+    and ``start_lead``; e.g. a random phase on a drawing task's circle).
     ``human_model``: the simulated human (default `human.DEFAULT`, the obstacle-avoiding one; e.g.
     `human.goal_switch(...)`)."""
     human_model = human.DEFAULT if human_model is None else human_model
@@ -198,8 +201,10 @@ def make_runner(
             k_scene, k_noise = split[:, 0], split[:, 1]
             sc = sample_b(k_scene, jnp.asarray(case, jnp.int32), jnp.asarray(with_human, bool))
             q0 = np.asarray(start_b(sc.task.start), np.float64)
-            if random_free_starts or start_lead[1] > 0:
-                if random_free_starts:
+            if free_starter is not None or random_free_starts or start_lead[1] > 0:
+                if free_starter is not None:
+                    starter = free_starter
+                elif random_free_starts:
                     starter = free_start
                 else:
                     starter = lambda k, t: lead_start(k, t, start_lead)  # noqa: E731
@@ -339,6 +344,7 @@ def record(
     first_index: int = 0,
     start_lead: tuple[float, float] = (0.0, 0.0),
     human_model: human.HumanModel | None = None,
+    free_starter: Callable | None = None,
 ):
     """`sim.record.record` with C MuJoCo physics: ``n_free`` free then ``n_avoid`` avoid episodes (episode i
     has key ``fold_in(key(seed), i)``, the MJX recorder's episodes), as a `data.phrc.PHRCRecording`.
@@ -347,7 +353,7 @@ def record(
     recordings' controller); pass another (e.g. DTRT under DCGT) to record closed-loop episodes.
     ``first_index``: the episodes are those of index first_index.. of the seed (a recording's continuation).
     ``push_max``, ``random_free_starts``, ``start_lead``: see `make_runner` (free episodes only);
-    ``human_model``: see `make_runner` (record what it is in ``config_extra``)."""
+    ``human_model``, ``free_starter``: see `make_runner` (record what they are in ``config_extra``)."""
     import dataclasses
     import json
 
@@ -378,6 +384,7 @@ def record(
         random_free_starts=random_free_starts,
         start_lead=start_lead,
         human_model=human_model,
+        free_starter=free_starter,
     )
     parts = []
     for a in range(0, n, batch):

@@ -289,6 +289,20 @@ class SwitchState(NamedTuple):
     started: jnp.ndarray
 
 
+def _guide_or_hold(params: HumanParams, started, since, x_h, xd_h, x, xd, passive_damping):
+    """The switching humans' force: w sat(K_h (x_h − x) + D_h (xd_h − xd)) + (1 − w)(−c D_h xd) with
+    w = s(since / ramp_in) once ``started`` (else 0, and x_h = x). Returns (f_h (3,), guiding (), x_h)."""
+    x_h = jnp.where(started, x_h, x)
+    xd_h = jnp.where(started, xd_h, 0.0)
+    w_s, _, _ = smoothstep5(since / params.ramp_in)
+    w = jnp.where(started, w_s, 0.0)
+    f = params.stiffness * (x_h - x) + params.damping * (xd_h - xd)
+    norm = jnp.sqrt(jnp.sum(f * f) + 1e-12)
+    f = f * jnp.minimum(1.0, params.force_limit / norm)
+    f_passive = -passive_damping * params.damping * xd
+    return w * f + (1.0 - w) * f_passive, w > 1e-4, x_h
+
+
 def goal_switch(switch: GoalSwitch) -> HumanModel:
     """The goal-switch human. From t_on = t_decide + reaction time the hand target is the minimum-jerk move
     from the handle's position at t_on, x0, to the new goal over T = max(1, |goal − x0| / speed) s,
@@ -312,14 +326,85 @@ def goal_switch(switch: GoalSwitch) -> HumanModel:
         dist = jnp.sqrt(jnp.sum((switch.goal - state.x0) ** 2) + 1e-12)
         move = jnp.maximum(1.0, dist / switch.speed)
         x_h, xd_h, _ = minimum_jerk(state.x0, switch.goal, move, t - t_on)
-        x_h = jnp.where(state.started, x_h, x)
-        xd_h = jnp.where(state.started, xd_h, 0.0)
-        w_s, _, _ = smoothstep5((t - t_on) / params.ramp_in)
-        w = jnp.where(state.started, w_s, 0.0)
-        f = params.stiffness * (x_h - x) + params.damping * (xd_h - xd)
-        norm = jnp.sqrt(jnp.sum(f * f) + 1e-12)
-        f = f * jnp.minimum(1.0, params.force_limit / norm)
-        f_passive = -switch.passive_damping * params.damping * xd
-        return state, w * f + (1.0 - w) * f_passive, w > 1e-4, x_h
+        f, guiding, x_h = _guide_or_hold(
+            params, state.started, t - t_on, x_h, xd_h, x, xd, switch.passive_damping
+        )
+        return state, f, guiding, x_h
+
+    return HumanModel(init, step_fn)
+
+
+class FigureSwitch(NamedTuple):
+    """A human who switches to drawing another figure (drawing experiment, issue 8; `figure_switch`):
+    a closed polyline ``vertices`` (V, 3) m, traversed in order at ``speed`` m/s from ``t_decide`` s (plus
+    the reaction time); before that the human holds on passively (f_h = −c D_h xd, c = ``passive_damping``)."""
+
+    vertices: jnp.ndarray
+    t_decide: jnp.ndarray
+    speed: jnp.ndarray
+    passive_damping: jnp.ndarray
+
+
+class FigureState(NamedTuple):
+    """x0 (3,): the handle's position when the human starts to act; first () int32: the vertex nearest to
+    it, where the figure begins; started () bool."""
+
+    x0: jnp.ndarray
+    first: jnp.ndarray
+    started: jnp.ndarray
+
+
+def polyline_point(points: jnp.ndarray, s: jnp.ndarray) -> tuple[jnp.ndarray, jnp.ndarray]:
+    """The point at arc length ``s`` () m along the open polyline ``points`` (P, 3) (clamped to its ends)
+    and the unit direction (3,) of its segment there."""
+    seg = points[1:] - points[:-1]
+    length = jnp.sqrt(jnp.sum(seg * seg, -1) + 1e-18)
+    cum = jnp.concatenate([jnp.zeros((1,), length.dtype), jnp.cumsum(length)])
+    s = jnp.clip(s, 0.0, cum[-1])
+    i = jnp.clip(jnp.searchsorted(cum, s, side="right") - 1, 0, seg.shape[0] - 1)
+    u = seg[i] / length[i]
+    return points[i] + (s - cum[i]) * u, u
+
+
+def figure_switch(switch: FigureSwitch) -> HumanModel:
+    """The figure-switch human. From t_on = t_decide + reaction time the hand target runs at arc length
+    σ(t) along the path x0 → v_i → v_{i+1} → … → v_{i+V} = v_i, then round the figure again (i: the vertex
+    nearest to x0, the handle at t_on), σ' rising linearly from 0 to ``speed`` over ``ramp_in``:
+
+        f_h = w sat(K_h (x_h − x) + D_h (xd_h − xd)) + (1 − w) (−c D_h xd),
+
+    w = s((t − t_on) / ramp_in) as in `goal_switch`; ``guiding`` once w > 1e-4."""
+    verts = jnp.asarray(switch.vertices)
+
+    def init(n_obstacles: int) -> FigureState:
+        del n_obstacles
+        return FigureState(jnp.zeros((3,), jnp.float32), jnp.zeros((), jnp.int32), jnp.zeros((), bool))
+
+    def step_fn(params, plan, state: FigureState, task, t, x, xd, dt, parts=None):
+        del plan, task, dt, parts
+        t_on = switch.t_decide + params.reaction_time
+        begin = (t >= t_on) & ~state.started
+        nearest = jnp.argmin(jnp.sum((verts - x) ** 2, -1)).astype(jnp.int32)
+        state = FigureState(
+            jnp.where(begin, x, state.x0), jnp.where(begin, nearest, state.first), state.started | begin
+        )
+        loop = jnp.roll(verts, -state.first, axis=0)
+        loop = jnp.concatenate([loop, loop[:1]], 0)  # (V + 1, 3), closed
+        lap = jnp.sum(jnp.sqrt(jnp.sum((loop[1:] - loop[:-1]) ** 2, -1) + 1e-18))
+        lead = jnp.sqrt(jnp.sum((loop[0] - state.x0) ** 2) + 1e-18)
+        tau = jnp.maximum(t - t_on, 0.0)
+        ramp = params.ramp_in
+        sigma = switch.speed * jnp.where(tau < ramp, tau * tau / (2.0 * ramp), tau - ramp / 2.0)
+        speed = switch.speed * jnp.minimum(tau / ramp, 1.0)
+        first_leg = jnp.stack([state.x0, loop[0]])
+        p_lead, u_lead = polyline_point(first_leg, sigma)
+        p_fig, u_fig = polyline_point(loop, jnp.mod(jnp.maximum(sigma - lead, 0.0), lap))
+        on_lead = sigma < lead
+        x_h = jnp.where(on_lead, p_lead, p_fig)
+        xd_h = speed * jnp.where(on_lead, u_lead, u_fig)
+        f, guiding, x_h = _guide_or_hold(
+            params, state.started, t - t_on, x_h, xd_h, x, xd, switch.passive_damping
+        )
+        return state, f, guiding, x_h
 
     return HumanModel(init, step_fn)

@@ -1,0 +1,339 @@
+"""Drawing with a change of figure (issue 8 item 2; paper §IV-C, Fig. 7).
+
+In a horizontal plane the robot draws its task, a circle of radius 0.1 m (one lap in ``--period`` s); at
+``--t-decide`` s (plus the human's reaction time) the human switches to a pentagram {5/2} with the same
+circumscribed circle and guides the pen along it at the circle's speed (`sim.human.figure_switch`: from the
+handle to the nearest star vertex, then round the star); before that the human holds on passively. DTRT
+under DCGT against plain impedance control about the circle; shape error against the intended figure (the
+circle before the switch, the star after it) and the human's work.
+
+One command, from recordings through trained models to the figure (a recording of other settings is made
+again; ``--redo`` forces it):
+
+1. record (C MuJoCo, `sim/cpu.py`): the robot branch's demonstrations — ``--demos`` circles from the task's
+   start and ``--partial`` from random phases and radial offsets of up to 2 cm, under impedance control
+   about the circle with random pushes; the human branch's ``--demos`` guided pentagram demonstrations in
+   teach mode (impedance with zero stiffness about the circle);
+2. train DTRT's robot branch (free episodes) and human branch (the guided ones), `training.phrc`;
+3. evaluate DTRT and impedance control on ``--n`` fresh random humans → ``results/drawing.md|json`` and
+   ``results/fig7_drawing.png``.
+
+    python experiments/drawing.py                                    # ~12 min on a 2-core CPU
+    python experiments/drawing.py --checkpoint checkpoints/dtrt_drawing   # shipped: evaluate only
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from cotransport import (  # noqa: E402  (the same stages, training recipe and teach mode)
+    add_stage_args,
+    check_stage_args,
+    evaluate_both,
+    record_and_train,
+    run_episodes,
+    run_meta,
+    teach_controller,
+)
+
+from dtrt_jax import config as C  # noqa: E402
+from dtrt_jax import metrics, phrc_eval  # noqa: E402
+from dtrt_jax.fileio import enable_compilation_cache, write_text  # noqa: E402
+
+PAPER = "after the switch DTRT follows the human's pentagram with less force than impedance control (Fig. 7)"
+
+
+@dataclasses.dataclass(frozen=True)
+class Setup:
+    """The drawing task (m, s, base frame)."""
+
+    centre: tuple[float, float, float] = (0.45, 0.0, 0.25)
+    radius: float = 0.1
+    period: float = 8.0
+    """one circle lap, s"""
+    ramp: float = 1.0
+    """the circle's angular speed rises linearly over this, s"""
+    t_decide: float = 8.0
+    passive_damping: float = 0.3
+    duration: float = 24.0
+    settle: float = 3.0
+    """the star's shape error counts from this long after the human starts, s"""
+
+    @property
+    def speed(self) -> float:
+        return 2 * np.pi * self.radius / self.period
+
+
+def star_vertices(s: Setup) -> np.ndarray:
+    """(5, 3) the pentagram {5/2} on the circle in drawing order: vertices at angles 2πk/5, k = 0, 2, 4, 1, 3
+    (vertex 0 at the circle's start)."""
+    k = np.array([0, 2, 4, 1, 3])
+    ang = 2 * np.pi * k / 5
+    c = np.asarray(s.centre)
+    return np.stack([c[0] + s.radius * np.cos(ang), c[1] + s.radius * np.sin(ang), np.full(5, c[2])], -1)
+
+
+def circle_path(s: Setup):
+    """``path(task, t) -> (x, xd, xdd)`` (3,): the circle from the phase of ``task.start`` counter-clockwise
+    (top view), the angular speed rising linearly to 2π/period over ``ramp`` s."""
+    c = jnp.asarray(s.centre, jnp.float32)
+    omega, ramp, r = 2 * np.pi / s.period, s.ramp, s.radius
+
+    def path(task, t):
+        phi0 = jnp.arctan2(task.start[1] - c[1], task.start[0] - c[0])
+        t = jnp.maximum(t, 0.0)
+        phi = phi0 + omega * jnp.where(t < ramp, t * t / (2 * ramp), t - ramp / 2)
+        dphi = omega * jnp.minimum(t / ramp, 1.0)
+        ddphi = jnp.where(t < ramp, omega / ramp, 0.0)
+        cs, sn = jnp.cos(phi), jnp.sin(phi)
+        zero = jnp.zeros_like(phi)
+        x = c + r * jnp.stack([cs, sn, zero])
+        v = r * dphi * jnp.stack([-sn, cs, zero])
+        a = r * ddphi * jnp.stack([-sn, cs, zero]) - r * dphi**2 * jnp.stack([cs, sn, zero])
+        return x, v, a
+
+    return path
+
+
+def random_phase_start(s: Setup):
+    """A free-episode starter: the circle from a random phase, the arm at rest up to 2 cm off it radially."""
+    c = jnp.asarray(s.centre, jnp.float32)
+
+    def starter(key, task):
+        k_p, k_o = jax.random.split(key)
+        phi = jax.random.uniform(k_p, (), minval=0.0, maxval=2 * np.pi)
+        radial = jnp.stack([jnp.cos(phi), jnp.sin(phi), 0.0])
+        start = c + s.radius * radial
+        p0 = start + jax.random.uniform(k_o, (), minval=-0.02, maxval=0.02) * radial
+        return task._replace(start=start), p0
+
+    return starter
+
+
+def sim_config(s: Setup) -> C.SimConfig:
+    """No obstacles; the task starts on the circle at phase 0 (its goal, the centre, is never reached)."""
+    base = C.SimConfig()
+    c = np.asarray(s.centre)
+    start = (float(c[0] + s.radius), float(c[1]), float(c[2]))
+    scene = dataclasses.replace(base.scene, start=start, goal=tuple(s.centre), n_active=0)
+    return dataclasses.replace(base, duration=s.duration, scene=scene, record_series=True)
+
+
+def human_model(s: Setup):
+    from dtrt_jax.sim import human
+
+    f32 = jnp.float32
+    fs = human.FigureSwitch(
+        jnp.asarray(star_vertices(s), f32), f32(s.t_decide), f32(s.speed), f32(s.passive_damping)
+    )
+    return human.figure_switch(fs)
+
+
+def recording_tag(s: Setup, demos: int, partial: int, seed: int) -> str:
+    return json.dumps({"drawing": dataclasses.asdict(s), "demos": demos, "partial": partial, "seed": seed})
+
+
+def record(s: Setup, path: Path, demos: int, partial: int, seed: int):
+    """Robot demonstrations (circles), then guided pentagram demonstrations, as one NPZ."""
+    from dtrt_jax.control import impedance
+    from dtrt_jax.data import phrc, phrc_windows
+    from dtrt_jax.sim import controllers, cpu
+
+    cfg = sim_config(s)
+    dt = 1.0 / cfg.control_hz
+    tag = {"drawing": recording_tag(s, demos, partial, seed)}
+    circle = controllers.impedance_controller(dt, circle_path(s))
+    imp = impedance.params_from_config(C.ImpedanceConfig())
+    robot_cfg = dataclasses.replace(cfg, duration=2 * s.period)
+    common = dict(trim_s=-1.0, push_max=25.0, controller=circle, params=imp)
+    parts = [
+        cpu.record(robot_cfg, demos, 0, seed=seed, batch=demos, config_extra=tag, **common),
+        cpu.record(robot_cfg, partial, 0, seed=seed + 1, batch=max(partial, 1), config_extra=tag,
+                   free_starter=random_phase_start(s), **common),
+    ]  # fmt: skip
+    _, teach = teach_controller(dt)
+    parts.append(
+        cpu.record(
+            cfg, 0, demos, seed=seed + 2, batch=demos, trim_s=-1.0, controller=circle, params=teach,
+            human_model=human_model(s),
+            config_extra={"controller": "teach mode (impedance, K = 0, about the circle)", "human": "figure_switch", **tag},
+        )
+    )  # fmt: skip
+    rec = phrc_windows.concat(parts)
+    phrc.save(path, rec)
+    return rec
+
+
+def evaluate(s: Setup, method: str, checkpoint: Path | None, n: int, seed: int):
+    return run_episodes(sim_config(s), human_model(s), method, checkpoint, n, seed, circle_path(s))
+
+
+# --------------------------------------------------------------------------------------------------------
+# shape errors and metrics (numpy)
+# --------------------------------------------------------------------------------------------------------
+
+
+def circle_error(x: np.ndarray, s: Setup) -> np.ndarray:
+    """(...,) m: distance of x (..., 3) to the circle (radial in the plane and height)."""
+    d = x - np.asarray(s.centre)
+    rho = np.hypot(d[..., 0], d[..., 1])
+    return np.hypot(rho - s.radius, d[..., 2])
+
+
+def polyline_distance(x: np.ndarray, vertices: np.ndarray) -> np.ndarray:
+    """(...,) m: distance of x (..., 3) to the closed polyline through ``vertices`` (V, 3)."""
+    a, b = vertices, np.roll(vertices, -1, axis=0)
+    ab = b - a  # (V, 3)
+    rel = x[..., None, :] - a  # (..., V, 3)
+    u = np.clip(np.sum(rel * ab, -1) / np.sum(ab * ab, -1), 0.0, 1.0)
+    return np.min(np.linalg.norm(rel - u[..., None] * ab, axis=-1), -1)
+
+
+def episode_metrics(ep, s: Setup, dt: float) -> dict:
+    """Per episode (B,): circle error before the switch (from 2 s, mm), star error from ``settle`` s after
+    the human starts (mm, mean and max), and W, W⁺, θ, I_ASST, μ while the human guides."""
+    se = ep.series
+    x = np.asarray(se.x, np.float64)
+    guiding = np.asarray(se.guiding, bool)
+    b, n = guiding.shape
+    t = np.arange(n) * dt
+    on = np.where(guiding.any(1), guiding.argmax(1), n) * dt
+    p1 = (t[None] >= 2.0) & (t[None] < s.t_decide)
+    p2 = t[None] >= (on + s.settle)[:, None]
+    e_c = circle_error(x, s)
+    e_s = polyline_distance(x, star_vertices(s))
+    nan = np.full(b, np.nan)
+    mean = lambda e, m: np.where(m.any(1), np.sum(np.where(m, e, 0), 1) / np.maximum(m.sum(1), 1), nan)  # noqa: E731
+    out = {
+        "circle_err_mm": 1e3 * mean(e_c, p1),
+        "star_err_mm": 1e3 * mean(e_s, p2),
+        "star_err_max_mm": 1e3 * np.where(p2.any(1), np.max(np.where(p2, e_s, 0), 1), nan),
+    }
+    r = metrics.phrc_summary(se.f_r, se.f_h, se.xd, dt, guided=guiding)
+    w, w_pos = metrics.human_work(se.f_h_true, se.xd, dt, mask=guiding)
+    out.update(w=np.asarray(w, np.float64), w_pos=np.asarray(w_pos, np.float64))
+    for k in ("theta_deg", "i_asst", "mu_pct"):
+        out[k] = np.where(np.asarray(r["n_valid"]) > 0, np.asarray(r[k], np.float64), np.nan)
+    f = np.linalg.norm(np.asarray(se.f_h_true, np.float64), axis=-1)
+    out["f_h_mean"] = mean(f, p2)
+    return out
+
+
+FIELDS = (
+    ("circle_err_mm", "circle error before the switch [mm]"),
+    ("star_err_mm", "star error after the switch [mm]"),
+    ("star_err_max_mm", "max star error [mm]"),
+    ("f_h_mean", "mean |f_h| on the star [N]"),
+    ("w", "W while guiding [J]"),
+    ("w_pos", "W⁺ [J]"),
+    ("theta_deg", "θ [deg]"),
+    ("i_asst", "I_ASST [N]"),
+    ("mu_pct", "μ [%]"),
+)
+LABELS = {"dtrt": "DTRT", "impedance": "Impedance control"}
+
+
+def plot_fig7(eps: dict, s: Setup, dt: float, path: Path) -> Path:
+    """Top view of the first episode per method with the intended circle and star; star error and |f_h|
+    over time."""
+    from dtrt_jax.plots import _plt, save_figure
+
+    plt = _plt()
+    names = list(eps)
+    fig, ax = plt.subplots(1, len(names) + 2, figsize=(5 * (len(names) + 2), 4.6))
+    ang = np.linspace(0, 2 * np.pi, 200)
+    c = np.asarray(s.centre)
+    star = np.concatenate([star_vertices(s), star_vertices(s)[:1]])
+    colors = {"dtrt": "tab:blue", "impedance": "tab:gray"}
+    for a, name in zip(ax, names, strict=False):
+        se = eps[name].series
+        x = np.asarray(se.x[0])
+        g = np.asarray(se.guiding[0], bool)
+        a.plot(
+            c[1] + s.radius * np.sin(ang), c[0] + s.radius * np.cos(ang), "k--", lw=0.8, label="circle (task)"
+        )
+        a.plot(star[:, 1], star[:, 0], "r--", lw=0.8, label="pentagram (human)")
+        a.plot(x[~g, 1], x[~g, 0], ".", ms=1, color="0.6", label="before the switch")
+        a.plot(x[g, 1], x[g, 0], ".", ms=1.5, color=colors[name], label="after")
+        a.set(title=LABELS[name], xlabel="y [m]", ylabel="x [m]", aspect="equal")
+        a.legend(fontsize=7, loc="lower left")
+    t = np.arange(np.asarray(eps[names[0]].series.x).shape[1]) * dt
+    for name in names:
+        se = eps[name].series
+        x = np.asarray(se.x[0], np.float64)
+        ax[-2].plot(t, 1e3 * polyline_distance(x, star_vertices(s)), color=colors[name], label=LABELS[name])
+        ax[-1].plot(
+            t, np.linalg.norm(np.asarray(se.f_h_true[0]), axis=-1), color=colors[name], label=LABELS[name]
+        )
+    ax[-2].set(xlabel="t [s]", ylabel="distance to the pentagram [mm]", title="star error")
+    ax[-1].set(xlabel="t [s]", ylabel="|f_h| [N]", title="human force")
+    for a in ax[-2:]:
+        a.axvline(s.t_decide, color="k", ls="--", lw=0.8)
+        a.legend(fontsize=8)
+    fig.suptitle("Drawing: the robot draws a circle; at the dashed line the human switches to a pentagram")
+    fig.tight_layout()
+    return save_figure(fig, path)
+
+
+def write_results(agg: dict, meta: dict, out: Path) -> list[Path]:
+    st = meta["setup"]
+    lines = [
+        "# Drawing with a change of figure (simulation; paper Fig. 7)",
+        "",
+        f"{meta['n']} episodes per method (fresh random humans, seed {meta['seed']}), {st['duration']} s each, C MuJoCo "
+        f"physics. The robot's task: a circle of radius {st['radius']} m, one lap in {st['period']} s; at t = "
+        f"{st['t_decide']} s (+ reaction time) the human switches to the pentagram of the same circumscribed "
+        f"circle at the same speed. Circle error over 2 s … the switch; star error from {st['settle']} s after the "
+        "human starts; W, θ, I_ASST, μ while the human guides. Mean ± 95% CI (Student t).",
+        "",
+        "| method | " + " | ".join(lab for _, lab in FIELDS) + " |",
+        "|---|" + "---|" * len(FIELDS),
+    ]
+    for name, a in agg.items():
+        lines.append(f"| {LABELS[name]} | " + " | ".join(phrc_eval.fmt(a[k]) for k, _ in FIELDS) + " |")
+    lines += ["", f"Paper (real UR5, no numbers): {PAPER}.", "", f"Training: {meta['training']}.", ""]
+    md = write_text(out / "drawing.md", "\n".join(lines) + "\n")
+    js = write_text(out / "drawing.json", json.dumps({"meta": meta, "results": agg}, indent=2, default=float))
+    return [md, js]
+
+
+def main(argv=None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_stage_args(ap, "drawing", "extra circle demonstrations from random phases", 8)
+    ap.add_argument("--t-decide", type=float, default=Setup.t_decide)
+    args = ap.parse_args(argv)
+    check_stage_args(ap, args)
+    enable_compilation_cache()
+    s = Setup(t_decide=args.t_decide)
+    tag = recording_tag(s, args.demos, args.partial, args.seed)
+    ckpt, training, times = record_and_train(
+        args, tag, lambda: record(s, args.data, args.demos, args.partial, args.seed)
+    )
+    dt = 1.0 / sim_config(s).control_hz
+    fmt = phrc_eval.fmt
+    eps, agg = evaluate_both(
+        args, ckpt, times,
+        lambda name, c, n, seed: evaluate(s, name, c, n, seed),
+        lambda ep: episode_metrics(ep, s, dt),
+        lambda a: f"circle err {fmt(a['circle_err_mm'])} mm | star err {fmt(a['star_err_mm'])} mm | "
+        f"|f_h| {fmt(a['f_h_mean'])} N | W {fmt(a['w'])} J",
+    )  # fmt: skip
+    meta = run_meta("issue 8 item 2: drawing with a change of figure", args, s, ckpt, training, times)
+    written = write_results(agg, meta, args.out)
+    written.append(plot_fig7(eps, s, dt, args.out / "fig7_drawing.png"))
+    for p in written:
+        print(f"wrote {p}")
+    return {"meta": meta, "results": agg}
+
+
+if __name__ == "__main__":
+    main()
