@@ -812,6 +812,26 @@ class PHRCTrain:
         con.print(f"wrote {self.results}")
 
 
+@dataclasses.dataclass(frozen=True)
+class Reproduce:
+    """Run every experiment (Table I, the pHRC recordings, Table II, the pHRC metrics, the κ/α sweep,
+    co-transportation, drawing) as separate processes and write results/index.md linking each table and
+    figure with per-stage times (logs in results/logs/). --quick evaluates the shipped checkpoints (under 20
+    minutes on a 2-core CPU); without it everything is trained first (hours on a CPU)."""
+
+    quick: bool = False
+    only: tuple[str, ...] = ()
+    """run only these stages (names as in results/index.md)"""
+
+    def run(self) -> None:
+        from dtrt_jax import reproduce
+
+        recs = reproduce.reproduce(self.quick, self.only, progress=_console().print)
+        failed = [r["name"] for r in recs if r["status"].startswith("failed")]
+        if failed:
+            _fail(f"stages failed: {', '.join(failed)} (see results/logs/)")
+
+
 PHRCCommands = Union[  # noqa: UP007 (tyro needs a runtime Union of Annotated types)
     Annotated[PHRCRecord, tyro.conf.subcommand("record")],
     Annotated[PHRCTrain, tyro.conf.subcommand("train")],
@@ -837,6 +857,7 @@ Commands = Union[  # noqa: UP007 (tyro needs a runtime Union of Annotated types)
     Annotated[Predict, tyro.conf.subcommand("predict")],
     Annotated[Sim, tyro.conf.subcommand("sim")],
     Annotated[PHRC, tyro.conf.subcommand("phrc")],
+    Annotated[Reproduce, tyro.conf.subcommand("reproduce")],
 ]
 
 

@@ -1,0 +1,50 @@
+"""`dtrt reproduce`: stage order, a failing stage does not stop the others, the index page links and times
+(a fake runner stands in for the experiment processes)."""
+
+import sys
+
+import pytest
+
+from dtrt_jax import reproduce
+
+
+def test_stage_lists():
+    quick = [s.name for s in reproduce.stages(True)]
+    full = [s.name for s in reproduce.stages(False)]
+    assert quick == ["table1", "phrc_record", "table2", "phrc_metrics", "sweep", "cotransport", "drawing"]
+    assert full[:3] == ["table1", "phrc_record", "phrc_train"] and set(quick) <= set(full)
+    for s in reproduce.stages(True):  # every script a stage runs is in the checkout
+        script = next((a for a in s.argv if a.endswith(".py")), None)
+        assert script is None or (reproduce.ROOT / script).is_file(), script
+    assert (
+        "--checkpoint" in reproduce.stages(True)[-1].argv
+        and "--checkpoint" not in reproduce.stages(False)[-1].argv
+    )
+
+
+def test_runs_every_stage_and_writes_the_index(tmp_path):
+    calls = []
+
+    def runner(argv, cwd, stdout, stderr):
+        calls.append(argv)
+        stdout.write(f"ran {argv}\n")
+        return 3 if "experiments/sweep_kappa_alpha.py" in argv else 0
+
+    recs = reproduce.reproduce(
+        True, only=("table2", "sweep", "drawing"), progress=lambda *a: None, runner=runner, results=tmp_path
+    )
+    assert [r["name"] for r in recs] == ["table2", "sweep", "drawing"]
+    status = {r["name"]: r["status"] for r in recs}
+    assert status["sweep"] == "failed (exit 3)" and status["drawing"] == "ok"
+    assert all(c[0] == sys.executable for c in calls)
+    page = (tmp_path / "index.md").read_text()
+    assert "| sweep |" in page and "failed (exit 3)" in page and "[log](logs/sweep.log)" in page
+    assert (tmp_path / "logs" / "drawing.log").read_text().startswith("ran ")
+    with pytest.raises(ValueError, match="unknown stage"):
+        reproduce.reproduce(True, only=("nope",), progress=lambda *a: None, runner=runner, results=tmp_path)
+
+
+def test_missing_inputs_skip_the_stage(tmp_path, monkeypatch):
+    st = reproduce.Stage("x", ("-c", "pass"), (), needs=("no/such/file",))
+    r = reproduce.run_stage(st, tmp_path, runner=lambda *a, **k: 0)
+    assert r["status"] == "skipped: missing no/such/file" and r["log"] is None
