@@ -458,9 +458,7 @@ def main(a: Args) -> None:
     unknown = [m for m in a.models if m not in MODELS]
     if unknown:
         raise SystemExit(f"unknown model(s) {unknown}; Table I has {MODELS}")
-    if not a.data.exists():
-        if a.from_checkpoints is not None:
-            raise SystemExit(f"{a.data}: no such data file")
+    if not a.data.exists():  # the default generator (seed 0): the set the shipped checkpoints were trained on
         t0 = time.perf_counter()
         traj100k.save(a.data, traj100k.generate(C.Traj100kGeneratorConfig(n=a.generate_n)))
         print(f"generated {a.data} ({a.generate_n} trajectories) in {time.perf_counter() - t0:.1f} s")
