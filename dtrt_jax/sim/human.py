@@ -28,6 +28,10 @@ with a detour in progress. With ``HumanConfig.full_time`` the human guides along
 (for methods where the robot has no task of its own) and ``guiding`` is always True. The measured force (sensor + bias + noise) is the rollout's business.
 
 Pure functions, per episode (vmap for batches); N obstacles per scene, inactive ones masked.
+
+Other humans for the runners (`HumanModel`: init + step with the signature of `step`, `DEFAULT` is this
+one): `goal_switch` (co-transportation: holds on passively, then leads to a new goal) and `figure_switch`
+(drawing: holds on passively, then draws a closed polyline), both with the same eq. 13 arm.
 """
 
 from __future__ import annotations
