@@ -35,6 +35,8 @@ class Stage:
     outputs: tuple[str, ...]
     needs: tuple[str, ...] = ()
     what: str = ""
+    keep_existing: bool = False
+    """skip the stage when all its outputs exist already (data that takes minutes and never changes)"""
 
 
 PHRC_SEEDS = ("checkpoints/dtrt_phrc", "checkpoints/dtrt_phrc_seed0", "checkpoints/dtrt_phrc_seed2")
@@ -72,6 +74,7 @@ def stages(quick: bool) -> list[Stage]:
         (*py, "-m", "dtrt_jax.cli", "phrc", "record"),
         ("data/phrc_impedance.npz",),
         what="the pHRC training recordings (impedance control, C MuJoCo)",
+        keep_existing=True,
     )
     train = Stage(
         "phrc_train",
@@ -133,7 +136,7 @@ def run_stage(stage: Stage, log_dir: Path, runner: Callable | None = None) -> di
             "seconds": 0.0,
             "log": None,
         }
-    if stage.name == "phrc_record" and all((ROOT / o).exists() for o in stage.outputs):
+    if stage.keep_existing and all((ROOT / o).exists() for o in stage.outputs):
         return {"name": stage.name, "status": "kept (already recorded)", "seconds": 0.0, "log": None}
     log_dir.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()

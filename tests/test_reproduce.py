@@ -1,6 +1,7 @@
 """`dtrt reproduce`: stage order, a failing stage does not stop the others, the index page links and times
 (a fake runner stands in for the experiment processes)."""
 
+import dataclasses
 import sys
 
 import pytest
@@ -48,3 +49,10 @@ def test_missing_inputs_skip_the_stage(tmp_path, monkeypatch):
     st = reproduce.Stage("x", ("-c", "pass"), (), needs=("no/such/file",))
     r = reproduce.run_stage(st, tmp_path, runner=lambda *a, **k: 0)
     assert r["status"] == "skipped: missing no/such/file" and r["log"] is None
+
+
+def test_kept_outputs_skip_a_keep_existing_stage(tmp_path):
+    st = reproduce.Stage("x", ("-c", "pass"), ("pyproject.toml",), keep_existing=True)
+    assert reproduce.run_stage(st, tmp_path, runner=lambda *a, **k: 1)["status"].startswith("kept")
+    st = dataclasses.replace(st, keep_existing=False)
+    assert reproduce.run_stage(st, tmp_path, runner=lambda *a, **k: 1)["status"] == "failed (exit 1)"
