@@ -264,32 +264,39 @@ def plot_fig6(eps: dict, s: Setup, dt: float, path: Path) -> Path:
     return save_figure(fig, path)
 
 
-def write_results(agg: dict, meta: dict, out: Path) -> list[Path]:
+def write_report(
+    out: Path, stem: str, title: str, protocol: str, fields, agg: dict, meta: dict, paper: str
+) -> list[Path]:
+    """``out/<stem>.md`` (title, protocol, the per-method table of ``fields``, the paper's claim, the
+    training summary) and ``out/<stem>.json`` (meta and results); shared with experiments/drawing.py."""
     lines = [
-        "# Co-transportation with a change of goal (simulation; paper Fig. 6)",
+        f"# {title}",
         "",
-        f"{meta['n']} episodes per method (fresh random humans, seed {meta['seed']}), {meta['setup']['duration']} s each, "
-        f"C MuJoCo physics; payload {meta['setup']['payload']} kg on the handle. Robot's task: start → A; the human "
-        f"decides for B at t = {meta['setup']['t_decide']} s (+ reaction time) and guides there. Phase 1 = before the "
-        "decision (the robot leads to A, the human holds on), phase 2 = the human's move to B, then the human holds the load at B; θ, I_ASST, μ over samples with |f_h| > 1 N and |f_r| > 0.1 N. "
-        "Mean ± 95% CI (Student t).",
+        protocol,
         "",
-        "| method | " + " | ".join(lab for _, lab in FIELDS) + " |",
-        "|---|" + "---|" * len(FIELDS),
+        "| method | " + " | ".join(lab for _, lab in fields) + " |",
+        "|---|" + "---|" * len(fields),
     ]
     for name, a in agg.items():
-        lines.append(f"| {LABELS[name]} | " + " | ".join(phrc_eval.fmt(a[k]) for k, _ in FIELDS) + " |")
-    lines += [
-        "",
-        "Paper (real UR5, no numbers): " + "; ".join(f"{k}: {v}" for k, v in PAPER.items()) + ".",
-        "",
-    ]
-    lines += [f"Training: {meta.get('training', 'shipped checkpoint')}.", ""]
-    md = write_text(out / "cotransport.md", "\n".join(lines) + "\n")
-    js = write_text(
-        out / "cotransport.json", json.dumps({"meta": meta, "results": agg}, indent=2, default=float)
-    )
+        lines.append(f"| {LABELS[name]} | " + " | ".join(phrc_eval.fmt(a[k]) for k, _ in fields) + " |")
+    lines += ["", f"Paper (real UR5, no numbers): {paper}.", "", f"Training: {meta['training']}.", ""]
+    md = write_text(out / f"{stem}.md", "\n".join(lines) + "\n")
+    js = write_text(out / f"{stem}.json", json.dumps({"meta": meta, "results": agg}, indent=2, default=float))
     return [md, js]
+
+
+def write_results(agg: dict, meta: dict, out: Path) -> list[Path]:
+    st = meta["setup"]
+    protocol = (
+        f"{meta['n']} episodes per method (fresh random humans, seed {meta['seed']}), {st['duration']} s each, "
+        f"C MuJoCo physics; payload {st['payload']} kg on the handle. Robot's task: start → A; the human "
+        f"decides for B at t = {st['t_decide']} s (+ reaction time) and guides there. Phase 1 = before the "
+        "decision (the robot leads to A, the human holds on), phase 2 = the human's move to B, then the human holds the load at B; θ, I_ASST, μ over samples with |f_h| > 1 N and |f_r| > 0.1 N. "
+        "Mean ± 95% CI (Student t)."
+    )  # fmt: skip
+    title = "Co-transportation with a change of goal (simulation; paper Fig. 6)"
+    paper = "; ".join(f"{k}: {v}" for k, v in PAPER.items())
+    return write_report(out, "cotransport", title, protocol, FIELDS, agg, meta, paper)
 
 
 def add_stage_args(ap: argparse.ArgumentParser, name: str, partial_help: str, n_default: int) -> None:
@@ -378,6 +385,20 @@ def run_meta(what: str, args, s, ckpt: Path, training, times: dict) -> dict:
     }  # fmt: skip
 
 
+def run_experiment(
+    args, s, what: str, tag: str, record_fn, evaluate_fn, metrics_fn, line_fn, write_fn, plot_fn
+):
+    """The three stages of both experiments: `record_and_train`, `evaluate_both`, then the report
+    (``write_fn(agg, meta, out)``) and the figure (``plot_fn(eps, out) -> path``). Returns {meta, results}."""
+    ckpt, training, times = record_and_train(args, tag, record_fn)
+    eps, agg = evaluate_both(args, ckpt, times, evaluate_fn, metrics_fn, line_fn)
+    meta = run_meta(what, args, s, ckpt, training, times)
+    written = [*write_fn(agg, meta, args.out), plot_fn(eps, args.out)]
+    for p in written:
+        print(f"wrote {p}")
+    return {"meta": meta, "results": agg}
+
+
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     add_stage_args(ap, "cotransport", "extra partial robot demonstrations to A", 16)
@@ -387,25 +408,19 @@ def main(argv=None) -> dict:
     check_stage_args(ap, args)
     enable_compilation_cache()
     s = Setup(t_decide=args.t_decide, payload=args.payload)
-    tag = recording_tag(s, args.demos, args.partial, args.seed)
-    ckpt, training, times = record_and_train(
-        args, tag, lambda: record(s, args.data, args.demos, args.partial, args.seed)
-    )
     dt = 1.0 / sim_config(s).control_hz
     fmt = phrc_eval.fmt
-    eps, agg = evaluate_both(
-        args, ckpt, times,
+    return run_experiment(
+        args, s, "issue 8 item 1: co-transportation with a change of goal",
+        recording_tag(s, args.demos, args.partial, args.seed),
+        lambda: record(s, args.data, args.demos, args.partial, args.seed),
         lambda name, c, n, seed: evaluate(s, name, c, n, seed),
         lambda ep: episode_metrics(ep, s, dt),
         lambda a: f"phase 1 θ {fmt(a['p1_theta_deg'])} I_ASST {fmt(a['p1_i_asst'])} | phase 2 θ "
         f"{fmt(a['p2_theta_deg'])} I_ASST {fmt(a['p2_i_asst'])} | end to B {fmt(a['dist_b_cm'])} cm",
+        write_results,
+        lambda eps, out: plot_fig6(eps, s, dt, out / "fig6_cotransport.png"),
     )  # fmt: skip
-    meta = run_meta("issue 8 item 1: co-transportation with a change of goal", args, s, ckpt, training, times)
-    written = write_results(agg, meta, args.out)
-    written.append(plot_fig6(eps, s, dt, args.out / "fig6_cotransport.png"))
-    for p in written:
-        print(f"wrote {p}")
-    return {"meta": meta, "results": agg}
 
 
 if __name__ == "__main__":

@@ -35,19 +35,19 @@ import jax.numpy as jnp
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from cotransport import (  # noqa: E402  (the same stages, training recipe and teach mode)
+from cotransport import (  # noqa: E402  (the same stages, training recipe, teach mode and report)
+    LABELS,
     add_stage_args,
     check_stage_args,
-    evaluate_both,
-    record_and_train,
     run_episodes,
-    run_meta,
+    run_experiment,
     teach_controller,
+    write_report,
 )
 
 from dtrt_jax import config as C  # noqa: E402
 from dtrt_jax import metrics, phrc_eval  # noqa: E402
-from dtrt_jax.fileio import enable_compilation_cache, write_text  # noqa: E402
+from dtrt_jax.fileio import enable_compilation_cache  # noqa: E402
 
 PAPER = "after the switch DTRT follows the human's pentagram with less force than impedance control (Fig. 7)"
 
@@ -239,7 +239,6 @@ FIELDS = (
     ("i_asst", "I_ASST [N]"),
     ("mu_pct", "μ [%]"),
 )
-LABELS = {"dtrt": "DTRT", "impedance": "Impedance control"}
 
 
 def plot_fig7(eps: dict, s: Setup, dt: float, path: Path) -> Path:
@@ -286,24 +285,15 @@ def plot_fig7(eps: dict, s: Setup, dt: float, path: Path) -> Path:
 
 def write_results(agg: dict, meta: dict, out: Path) -> list[Path]:
     st = meta["setup"]
-    lines = [
-        "# Drawing with a change of figure (simulation; paper Fig. 7)",
-        "",
+    protocol = (
         f"{meta['n']} episodes per method (fresh random humans, seed {meta['seed']}), {st['duration']} s each, C MuJoCo "
         f"physics. The robot's task: a circle of radius {st['radius']} m, one lap in {st['period']} s; at t = "
         f"{st['t_decide']} s (+ reaction time) the human switches to the pentagram of the same circumscribed "
         f"circle at the same speed. Circle error over 2 s … the switch; star error from {st['settle']} s after the "
-        "human starts; W, θ, I_ASST, μ while the human guides. Mean ± 95% CI (Student t).",
-        "",
-        "| method | " + " | ".join(lab for _, lab in FIELDS) + " |",
-        "|---|" + "---|" * len(FIELDS),
-    ]
-    for name, a in agg.items():
-        lines.append(f"| {LABELS[name]} | " + " | ".join(phrc_eval.fmt(a[k]) for k, _ in FIELDS) + " |")
-    lines += ["", f"Paper (real UR5, no numbers): {PAPER}.", "", f"Training: {meta['training']}.", ""]
-    md = write_text(out / "drawing.md", "\n".join(lines) + "\n")
-    js = write_text(out / "drawing.json", json.dumps({"meta": meta, "results": agg}, indent=2, default=float))
-    return [md, js]
+        "human starts; W, θ, I_ASST, μ while the human guides. Mean ± 95% CI (Student t)."
+    )  # fmt: skip
+    title = "Drawing with a change of figure (simulation; paper Fig. 7)"
+    return write_report(out, "drawing", title, protocol, FIELDS, agg, meta, PAPER)
 
 
 def main(argv=None) -> dict:
@@ -314,25 +304,19 @@ def main(argv=None) -> dict:
     check_stage_args(ap, args)
     enable_compilation_cache()
     s = Setup(t_decide=args.t_decide)
-    tag = recording_tag(s, args.demos, args.partial, args.seed)
-    ckpt, training, times = record_and_train(
-        args, tag, lambda: record(s, args.data, args.demos, args.partial, args.seed)
-    )
     dt = 1.0 / sim_config(s).control_hz
     fmt = phrc_eval.fmt
-    eps, agg = evaluate_both(
-        args, ckpt, times,
+    return run_experiment(
+        args, s, "issue 8 item 2: drawing with a change of figure",
+        recording_tag(s, args.demos, args.partial, args.seed),
+        lambda: record(s, args.data, args.demos, args.partial, args.seed),
         lambda name, c, n, seed: evaluate(s, name, c, n, seed),
         lambda ep: episode_metrics(ep, s, dt),
         lambda a: f"circle err {fmt(a['circle_err_mm'])} mm | star err {fmt(a['star_err_mm'])} mm | "
         f"|f_h| {fmt(a['f_h_mean'])} N | W {fmt(a['w'])} J",
+        write_results,
+        lambda eps, out: plot_fig7(eps, s, dt, out / "fig7_drawing.png"),
     )  # fmt: skip
-    meta = run_meta("issue 8 item 2: drawing with a change of figure", args, s, ckpt, training, times)
-    written = write_results(agg, meta, args.out)
-    written.append(plot_fig7(eps, s, dt, args.out / "fig7_drawing.png"))
-    for p in written:
-        print(f"wrote {p}")
-    return {"meta": meta, "results": agg}
 
 
 if __name__ == "__main__":
