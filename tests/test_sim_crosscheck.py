@@ -1,4 +1,5 @@
-"""MJX against C MuJoCo (`mujoco.mj_step`) on the UR5 model: same state, same controls, 1 s, float64."""
+"""MJX against C MuJoCo (`mujoco.mj_step`) on the UR5 model: same state, same controls, 1 s, float64; the
+simulator's own step (`sim.mjx_step`) against both, and its gradient against finite differences."""
 
 import jax
 import jax.numpy as jnp
@@ -7,7 +8,7 @@ import numpy as np
 import pytest
 from mujoco import mjx
 
-from dtrt_jax.sim import ur5
+from dtrt_jax.sim import mjx_step, ur5
 
 N_STEPS = 500  # 1 s at 500 Hz
 
@@ -77,15 +78,42 @@ def test_mjx_matches_c_mujoco_float64(x64):
         d = d0.replace(qpos=qpos, qvel=qvel, mocap_pos=mocap, xfrc_applied=xfrc)
 
         def body(d, u):
-            d = mjx.step(mx, d.replace(ctrl=u))
-            return d, d.qpos
+            d_mjx = mjx.step(mx, d.replace(ctrl=u))
+            d_own = mjx_step.step(mx, d.replace(ctrl=u))
+            return d_mjx, (d_mjx.qpos, d_own.qpos, d_own.sensordata - d_mjx.sensordata)
 
         return jax.lax.scan(body, d, ctrl)[1]
 
     stacked = [jnp.asarray(np.stack(x)) for x in zip(*batch, strict=True)]
-    got = np.asarray(jax.jit(jax.vmap(run))(*stacked))
+    got, own, dsens = (np.asarray(x) for x in jax.jit(jax.vmap(run))(*stacked))
     assert got.dtype == np.float64
     for b, (want, _, _) in enumerate(ref):
         if b < 2:  # the free episodes move substantially, so agreement is not trivial
             assert np.abs(want - want[0]).max() > 0.1
         np.testing.assert_allclose(got[b], want, atol=1e-4, err_msg=f"episode {b}")
+    # the simulator's step: mjx.step's values from the same state (contact episode included)
+    np.testing.assert_allclose(own, got, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(dsens, 0.0, atol=1e-9)
+
+
+def test_own_step_gradient_matches_finite_differences_float64(x64):
+    """d(final qpos)/d(handle force) through 100 steps of `mjx_step.step` (constraint rows present, none
+    active: exact) by jax.grad vs central differences; mjx.step's own reverse pass is NaN on this model."""
+    m = ur5.make_model()
+    ix = ur5.ModelIndex(m)
+    qpos, qvel, ctrl, force, mocap = _inputs()[0]
+    mx = mjx.put_model(m, impl="jax")
+    d0 = mjx.make_data(mx, impl="jax")
+
+    def final(force):
+        xfrc = jnp.zeros_like(d0.xfrc_applied).at[ix.handle_body, :3].set(force)
+        d = d0.replace(qpos=qpos, qvel=qvel, mocap_pos=mocap, xfrc_applied=xfrc)
+        d = jax.lax.scan(lambda d, u: (mjx_step.step(mx, d.replace(ctrl=u)), None), d, ctrl[:100])[0]
+        return jnp.sum(d.qpos * jnp.arange(1.0, 7.0)) + jnp.sum(d.sensordata[:3])
+
+    g = np.asarray(jax.jit(jax.grad(final))(jnp.asarray(force)))
+    f = jax.jit(final)
+    h = 1e-3
+    fd = np.array([(f(force + h * e) - f(force - h * e)) / (2 * h) for e in np.eye(3)])
+    assert np.all(np.isfinite(g)) and np.abs(fd).max() > 1e-4
+    np.testing.assert_allclose(g, fd, rtol=1e-5, atol=1e-9)

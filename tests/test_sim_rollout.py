@@ -152,6 +152,30 @@ def test_forward_mode_derivative_through_physics_matches_finite_differences():
     np.testing.assert_allclose(tangent, fd, rtol=0.05)
 
 
+def test_reverse_mode_gradient_through_the_compiled_loop_is_finite_and_matches_finite_differences():
+    """jit(grad) of the final error w.r.t. the impedance stiffness through 0.3 s of controller + IK + MJX
+    physics vs central differences. Without rematerialising the physics step the compiled gradient was NaN
+    from 0.06 s on (finite op by op)."""
+    cfg = dataclasses.replace(CFG, duration=0.3, record_series=False)
+    sim = rollout.make_simulator(cfg, controllers.impedance_controller(DT))
+    key = jax.random.key(3)
+    sc = sim.sample_scene(key, scene.CASE_FREE, False)
+    sc = sc._replace(sensor_bias=jnp.array([4.0, -3.0, 2.0], jnp.float32))  # a force for the model to act on
+    base = impedance.params_from_config()
+
+    def final_err(k):
+        p = base._replace(stiffness=jnp.full(3, k))
+        return sim.simulate(sc, p, key).outcome.final_error
+
+    k0 = 200.0
+    grad = float(jax.jit(jax.grad(final_err))(k0))
+    f = jax.jit(final_err)
+    h = 20.0
+    fd = float((f(k0 + h) - f(k0 - h)) / (2 * h))
+    assert np.isfinite(grad) and abs(fd) > 1e-7
+    np.testing.assert_allclose(grad, fd, rtol=0.05)
+
+
 def test_episodes_to_recording_and_plots(run, tmp_path):
     """Simulated episodes -> the pHRC recording schema -> NPZ -> the `dtrt sim plot` figures."""
     from dtrt_jax.data import phrc

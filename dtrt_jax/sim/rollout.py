@@ -36,7 +36,7 @@ import numpy as np
 from mujoco import mjx
 
 from dtrt_jax.config import SimConfig
-from dtrt_jax.sim import geometry, human, ur5
+from dtrt_jax.sim import geometry, human, mjx_step, ur5
 from dtrt_jax.sim import scene as scene_lib
 from dtrt_jax.sim.interface import Controller, Observation
 
@@ -215,7 +215,7 @@ def make_simulator(
         task = sc.task
         q0 = ur5.solve_ik(task.start, rot_des, q_seed)
         d = d_template.replace(qpos=q0, ctrl=q0, mocap_pos=sc.obstacles.pos)
-        d = mjx.forward(mx, d)
+        d = mjx_step.forward(mx, d)
         obs0 = observe(d, 0.0, sc.sensor_bias, jax.random.fold_in(key_noise, 0))
         cstate = controller.init(params, task, obs0)
         hstate = human_model.init(n_obs)
@@ -230,10 +230,16 @@ def make_simulator(
             jnp.zeros(4, jnp.float32),  # human work, its positive part, max |f_h|, guided time
         )
 
+        # mjx.step's values with a NaN-free derivative (`sim.mjx_step`), rematerialised in the backward pass
+        # (jax.checkpoint): a gradient keeps one state per physics step, not the step's intermediates.
+        @jax.checkpoint
+        def physics_step(d, ctrl, xfrc):
+            return mjx_step.step(mx, d.replace(ctrl=ctrl, xfrc_applied=xfrc))
+
         def physics(carry, j_frac):
             d, q_c, dq, xfrc, acc = carry
             ctrl = q_c + j_frac * dq + kv_over_kp * dq / dt_c
-            d = mjx.step(mx, d.replace(ctrl=ctrl, xfrc_applied=xfrc))
+            d = physics_step(d, ctrl, xfrc)
             # geom poses in d are those of the state the step started from
             clr = clearance_of(d, active)
             min_c, n_col, n_contact, prev, reached, t_goal, human_acc = acc
