@@ -106,6 +106,13 @@ def stages(quick: bool) -> list[Stage]:
             what="κ/α role-allocation sweep (one batched program over all settings)",
         ),
         Stage(
+            "differentiable_alpha",
+            (*py, "experiments/differentiable_alpha.py", "--backend", "cpu"),
+            ("results/differentiable_alpha.md", "results/differentiable_alpha.png"),
+            needs=("checkpoints/dtrt_phrc",),
+            what="dW/dα through the MJX loop vs finite differences; α tuned by gradient beside the sweep's best",
+        ),
+        Stage(
             "cotransport",
             (
                 *py,

@@ -12,7 +12,16 @@ from dtrt_jax import reproduce
 def test_stage_lists():
     quick = [s.name for s in reproduce.stages(True)]
     full = [s.name for s in reproduce.stages(False)]
-    assert quick == ["table1", "phrc_record", "table2", "phrc_metrics", "sweep", "cotransport", "drawing"]
+    assert quick == [
+        "table1",
+        "phrc_record",
+        "table2",
+        "phrc_metrics",
+        "sweep",
+        "differentiable_alpha",
+        "cotransport",
+        "drawing",
+    ]
     assert full[:3] == ["table1", "phrc_record", "phrc_train"] and set(quick) <= set(full)
     for s in reproduce.stages(True):  # every script a stage runs is in the checkout
         script = next((a for a in s.argv if a.endswith(".py")), None)

@@ -1,0 +1,439 @@
+"""Differentiable role allocation (issue 8, item 4): ``jax.grad`` of the human work W with respect to the DCGT
+slope α through the whole closed loop in MJX (DTRT forecasts, κ, the DCGT gains from the differentiable CARE,
+the admittance step, the IK and the MJX physics), checked against finite differences at three α, then a short
+Adam tuning of α on the sweep's scenes, reported beside the sweep's best grid point
+(`dtrt_jax.role_tuning`; what the gradient is and how it is checked: that module's docstring).
+
+Stages, each resumable (files under ``<out>/diffalpha/``, refused when written under another configuration):
+
+1. ``check``: per α of ``--alphas``, the per-scene W and dW/dα (one compiled value-and-grad over the
+   scenes) and W on a stencil of 2n + 1 points α(1 + r k) (one compiled call) -> ``check_<α>.npz``;
+2. ``tune``: ``--steps`` Adam steps on log α from ``--alpha0`` of the scene-mean W + clearance barrier ->
+   ``tune.json`` after every step (a deadline stops between steps; the next run goes on);
+3. ``evaluate``: the paper's α, the sweep's lowest-W grid point (from ``<out>/sweep_kappa_alpha.json``) and
+   the tuned α on the same scenes with the sweep's metrics (``--backend``) -> ``evaluate.npz``.
+
+Writes ``<out>/differentiable_alpha.md|json`` and ``<out>/differentiable_alpha.png``.
+
+    python experiments/differentiable_alpha.py                         # CPU: 4 scenes (the sweep's seed 2000)
+    python experiments/differentiable_alpha.py --n 16 --deadline-s 280 # GPU chunks (repeat until done)
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import platform
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from dtrt_jax import config as C
+from dtrt_jax import methods as M
+from dtrt_jax import phrc_eval as E
+from dtrt_jax import role_tuning as R
+from dtrt_jax import sweep
+from dtrt_jax.fileio import enable_compilation_cache, save_npz, write_text
+
+PAPER_ALPHA, PAPER_KMAX = 0.3, 0.999
+TOLERANCE = 0.05
+"""the issue's acceptance: gradient within 5% of the finite difference"""
+
+
+def _fingerprint(args, method, sim_cfg, stage: str, **extra) -> str:
+    return E.fingerprint(
+        method, sim_cfg, stage=stage, n=args.n, seed=args.seed, tune=R.TuneConfig()._asdict(), **extra
+    )
+
+
+def _check_fp_file(path: Path, fp: str) -> bool:
+    """Whether a stage file exists under this fingerprint (another one is an error naming the file)."""
+    if not path.exists():
+        return False
+    if path.suffix == ".json":
+        got = json.loads(path.read_text()).get("fingerprint")
+    else:
+        with np.load(path, allow_pickle=False) as z:
+            got = str(z["fingerprint"]) if "fingerprint" in z.files else None
+    if got != fp:
+        raise SystemExit(
+            f"{path} was written under another configuration (method, simulator, scenes or tuning); "
+            "move it away or pass another --out"
+        )
+    return True
+
+
+class Stages:
+    """The three resumable stages over one method/simulator/scene set."""
+
+    def __init__(self, args, log=print):
+        self.args, self.log = args, log
+        self.method = M.make_method(args.method)
+        self.sim_cfg = M.sim_config(args.method, C.SimConfig(duration=args.duration, record_series=False))
+        self.keys = E.scene_keys(args.seed, args.n)
+        self.dir = args.out / "diffalpha"
+        self._values = None
+        self.t0 = time.perf_counter()
+
+    def late(self) -> bool:
+        d = self.args.deadline_s
+        return d is not None and time.perf_counter() - self.t0 > d
+
+    @property
+    def values(self):
+        if self._values is None:
+            self._values = R.make_objective(self.sim_cfg, self.method)
+        return self._values
+
+    # -- 1 --------------------------------------------------------------------------------------------
+    def check(self) -> list[Path]:
+        a = self.args
+        paths = []
+        for alpha in a.alphas:
+            path = self.dir / f"check_{alpha:g}.npz"
+            paths.append(path)
+            fp = _fingerprint(a, self.method, self.sim_cfg, "check", alpha=alpha, rel=a.rel_step, k=a.stencil)
+            if _check_fp_file(path, fp):
+                continue
+            if self.late():
+                self.log("deadline reached before the check of alpha", alpha)
+                break
+            t = time.perf_counter()
+            w0, g = jax.block_until_ready(R.per_scene_gradient(self.values)(np.float32(alpha), self.keys))
+            t_grad = time.perf_counter() - t
+            al = R.stencil(alpha, a.rel_step, a.stencil)
+            t = time.perf_counter()
+            w = jax.block_until_ready(R.stencil_values(self.values)(np.asarray(al, np.float32), self.keys))
+            t_fd = time.perf_counter() - t
+            save_npz(
+                path, alpha=np.float64(alpha), w0=np.asarray(w0), grad=np.asarray(g), stencil=al,
+                w=np.asarray(w), t_grad=t_grad, t_fd=t_fd, fingerprint=np.array(fp),
+            )  # fmt: skip
+            self.log(
+                f"alpha {alpha:g}: dW/dalpha per scene {np.round(np.asarray(g), 3)} ({t_grad:.0f} s), "
+                f"stencil {t_fd:.0f} s"
+            )
+        return paths
+
+    # -- 2 --------------------------------------------------------------------------------------------
+    def tune(self) -> Path:
+        a = self.args
+        path = self.dir / "tune.json"
+        cfg = R.TuneConfig(lr=a.lr, steps=a.steps)
+        fp = _fingerprint(a, self.method, self.sim_cfg, "tune", alpha0=a.alpha0, lr=a.lr)
+        hist, start, t_used = [], None, 0.0
+        if _check_fp_file(path, fp):
+            rec = json.loads(path.read_text())
+            hist = [R.TuneStep(**h) for h in rec["history"]]
+            if len(hist) >= a.steps:
+                return path
+            start, t_used = rec["resume"], float(rec["seconds"])
+        if self.late():
+            return path
+        t = time.perf_counter()
+
+        def on_step(i, h, resume):
+            hist.append(h)
+            self.log(
+                f"tune step {i}: alpha {h.alpha:.4g}  J {h.objective:.4f}  W {h.w:.4f}  barrier {h.barrier:.2e}  "
+                f"dJ/dlog(alpha) {h.grad_log_alpha:.4f}  min clearance {h.min_clearance:.3f} m"
+            )
+            write_text(
+                path,
+                json.dumps(
+                    {
+                        "fingerprint": fp,
+                        "history": [x._asdict() for x in hist],
+                        "resume": resume,
+                        "seconds": t_used + time.perf_counter() - t,
+                    },
+                    indent=1,
+                ),
+            )
+            return not self.late()
+
+        R.tune(self.values, self.keys, a.alpha0, cfg, on_step=on_step, start=start)
+        return path
+
+    # -- 3 --------------------------------------------------------------------------------------------
+    def evaluate(self, tuned_alpha: float, grid_best: tuple[float, float]) -> Path:
+        a = self.args
+        path = self.dir / "evaluate.npz"
+        settings = [
+            sweep.Setting(PAPER_ALPHA, PAPER_KMAX),
+            sweep.Setting(*grid_best),
+            sweep.Setting(float(np.float32(tuned_alpha)), PAPER_KMAX),
+        ]
+        fp = _fingerprint(
+            a,
+            self.method,
+            self.sim_cfg,
+            "evaluate",
+            backend=a.backend,
+            settings=[s._asdict() for s in settings],
+        )
+        if _check_fp_file(path, fp):
+            return path
+        sim_cfg = dataclasses.replace(self.sim_cfg, record_series=True)
+        run = sweep.make_runner(sim_cfg, self.method, a.backend)
+        sp = sweep.settings_params(M.dcgt_config(a.method), settings)
+        t = time.perf_counter()
+        per = sweep.run_settings(run, sp, self.keys, 1.0 / sim_cfg.control_hz)
+        save_npz(
+            path,
+            **{k: v for k, v in per.items()},
+            alphas=np.array([s.alpha for s in settings]),
+            kappa_max=np.array([s.kappa_max for s in settings]),
+            seconds=time.perf_counter() - t,
+            fingerprint=np.array(fp),
+        )
+        return path
+
+
+def grid_best(out: Path) -> tuple[float, float] | None:
+    """(α, κ_max) of the sweep's lowest-W eligible setting, from ``<out>/sweep_kappa_alpha.json``."""
+    p = out / "sweep_kappa_alpha.json"
+    if not p.exists():
+        return None
+    rep = json.loads(p.read_text())
+    name = rep["best"]["lowest_w"]
+    row = next(r for r in rep["settings"] if r["setting"] == name)
+    return float(row["alpha"]), float(row["kappa_max"])
+
+
+def check_rows(paths: list[Path]) -> list[dict]:
+    rows = []
+    for p in paths:
+        with np.load(p, allow_pickle=False) as z:
+            al, w, g = z["stencil"], z["w"], z["grad"]
+            alpha = float(z["alpha"])
+            w_mean = w.mean(1)
+            fd = R.robust_slope(al, w_mean)
+            coarse = R.central_slope(al, w_mean)
+            grad = float(g.mean())
+            rows.append(
+                {
+                    "alpha": alpha,
+                    "w": float(z["w0"].mean()),
+                    "grad": grad,
+                    "grad_scenes": g.tolist(),
+                    "fd": fd,
+                    "fd_scenes": [R.robust_slope(al, w[:, i]) for i in range(w.shape[1])],
+                    "rel_err": abs(grad - fd) / max(abs(fd), 1e-12),
+                    "coarse": coarse,
+                    "stencil": al.tolist(),
+                    "w_stencil": w_mean.tolist(),
+                }
+            )
+    return rows
+
+
+EVAL_FIELDS = (
+    ("w", "W [J]"),
+    ("mu_pct", "μ [%]"),
+    ("theta_deg", "θ [deg]"),
+    ("i_asst", "I_ASST [N]"),
+    ("min_clearance", "min clearance [m]"),
+    ("collided", "collided [%]"),
+    ("success", "success [%]"),
+)
+
+
+def eval_rows(path: Path, labels: list[str]) -> list[dict]:
+    with np.load(path, allow_pickle=False) as z:
+        per = {k: z[k] for k in z.files}
+    rows = []
+    for i, lab in enumerate(labels):
+        row = {"setting": lab, "alpha": float(per["alphas"][i]), "kappa_max": float(per["kappa_max"][i])}
+        for k, _ in EVAL_FIELDS:
+            r = E.mean_ci(per[k][i])
+            s = 100.0 if k in ("collided", "success") else 1.0
+            row[k] = {kk: (vv * s if kk in ("mean", "ci", "std") else vv) for kk, vv in r.items()}
+        rows.append(row)
+    return rows
+
+
+def markdown(meta, checks, tune_hist, evals) -> str:
+    L = ["# Differentiable role allocation: dW/dα through the MJX loop, and α tuned by gradient", ""]
+    L += [meta["description"], ""]
+    L += [
+        "## Gradient vs finite differences",
+        "",
+        "dW/dα: mean over the scenes of jax.grad (pathwise, through the compiled loop); FD: median of the "
+        "one-step difference quotients of the scene-mean W over the stencil (the smooth piece's slope); "
+        "coarse: (W(α_max) − W(α_min)) / (α_max − α_min) over the stencil, jumps of the simulated human's "
+        "event ticks included.",
+        "",
+        "| α | W [J] | dW/dα (grad) | dW/dα (FD) | |grad − FD| / |FD| | within 5% | coarse slope | stencil |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for r in checks:
+        L.append(
+            f"| {r['alpha']:g} | {r['w']:.3f} | {r['grad']:.4f} | {r['fd']:.4f} | {100 * r['rel_err']:.1f}% | "
+            f"{'yes' if r['rel_err'] <= TOLERANCE else 'no'} | {r['coarse']:.4f} | "
+            f"{r['stencil'][0]:.4g}…{r['stencil'][-1]:.4g} ({len(r['stencil'])} pts) |"
+        )
+    if tune_hist:
+        L += ["", "## Tuning (Adam on log α, scene-mean W + clearance barrier)", ""]
+        L += ["| step | α | objective [J] | W [J] | barrier [J] | dJ/dlog α | min clearance [m] |"]
+        L += ["|---|---|---|---|---|---|---|"]
+        for i, h in enumerate(tune_hist):
+            L.append(
+                f"| {i} | {h.alpha:.4g} | {h.objective:.4f} | {h.w:.4f} | {h.barrier:.2e} | "
+                f"{h.grad_log_alpha:.4f} | {h.min_clearance:.3f} |"
+            )
+    if evals:
+        L += ["", "## Tuned α beside the sweep's best grid point (same scenes, sweep metrics)", ""]
+        L += ["| setting | α | κ_max | " + " | ".join(lab for _, lab in EVAL_FIELDS) + " |"]
+        L += ["|" + "---|" * (len(EVAL_FIELDS) + 3)]
+        for r in evals:
+            L.append(
+                f"| {r['setting']} | {r['alpha']:.4g} | {r['kappa_max']:g} | "
+                + " | ".join(E.fmt(r[k]) for k, _ in EVAL_FIELDS)
+                + " |"
+            )
+    L.append("")
+    return "\n".join(L)
+
+
+def plot(checks, tune_hist, sweep_json: Path, path: Path) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from dtrt_jax.plots import save_figure
+
+    fig, axes = plt.subplots(1, 2 + len(checks), figsize=(5 * (2 + len(checks)), 4))
+    ax = axes[0]
+    if sweep_json.exists():
+        rows = [r for r in json.loads(sweep_json.read_text())["settings"] if r["kappa_fixed"] is None]
+        for km in sorted({r["kappa_max"] for r in rows}):
+            rr = sorted((r for r in rows if r["kappa_max"] == km), key=lambda r: r["alpha"])
+            ax.plot(
+                [r["alpha"] for r in rr], [r["w"]["mean"] for r in rr], "o-", label=f"sweep, κ_max {km:g}"
+            )
+    for r in checks:
+        a = np.array([r["alpha"] * 0.7, r["alpha"] * 1.3])
+        ax.plot(a, r["w"] + r["grad"] * (a - r["alpha"]), "r-", lw=2)
+        ax.plot([r["alpha"]], [r["w"]], "r*", ms=10)
+    if tune_hist:
+        ax.plot([h.alpha for h in tune_hist], [h.w for h in tune_hist], "k.--", label="Adam steps")
+    ax.set_xscale("log")
+    ax.set_xlabel("α [1/N]")
+    ax.set_ylabel("W [J] (mean over scenes)")
+    ax.set_title("W(α): sweep, gradient tangents (red), tuning")
+    ax.legend(fontsize=8)
+    for ax, r in zip(axes[1:-1], checks, strict=True):
+        al, w = np.array(r["stencil"]), np.array(r["w_stencil"])
+        ax.plot(al, w, "o", label="W on the stencil")
+        ax.plot(al, r["w"] + r["grad"] * (al - r["alpha"]), "r-", label=f"grad {r['grad']:.3f}")
+        ax.plot(al, r["w"] + r["fd"] * (al - r["alpha"]), "g--", label=f"FD {r['fd']:.3f}")
+        ax.set_title(f"α = {r['alpha']:g}")
+        ax.set_xlabel("α [1/N]")
+        ax.legend(fontsize=8)
+    ax = axes[-1]
+    if tune_hist:
+        ax.plot([h.objective for h in tune_hist], "k.-", label="objective J")
+        ax2 = ax.twinx()
+        ax2.plot([h.alpha for h in tune_hist], "b.-")
+        ax2.set_ylabel("α", color="b")
+    ax.set_xlabel("Adam step")
+    ax.set_ylabel("J [J]")
+    ax.set_title("tuning")
+    fig.tight_layout()
+    return save_figure(fig, path, dpi=110)
+
+
+def main(argv=None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--method", default="dtrt", choices=("dtrt", "franceschi"))
+    ap.add_argument(
+        "--alphas", type=float, nargs="+", default=[0.1, 0.3, 1.0], help="where to check the gradient"
+    )
+    ap.add_argument("--rel-step", type=float, default=0.01, help="stencil spacing, relative to α")
+    ap.add_argument("--stencil", type=int, default=6, help="n: 2n + 1 stencil points")
+    ap.add_argument("--n", type=int, default=4, help="scenes")
+    ap.add_argument("--seed", type=int, default=2000, help="scene seed (the sweep's)")
+    ap.add_argument("--duration", type=float, default=10.0)
+    ap.add_argument("--alpha0", type=float, default=PAPER_ALPHA, help="where the tuning starts")
+    ap.add_argument("--steps", type=int, default=8)
+    ap.add_argument("--lr", type=float, default=0.2, help="Adam step size on log α")
+    ap.add_argument("--backend", choices=("auto", "mjx", "cpu"), default="auto", help="of the evaluation")
+    ap.add_argument("--stages", nargs="+", default=["check", "tune", "evaluate"])
+    ap.add_argument("--out", type=Path, default=Path("results"))
+    ap.add_argument("--deadline-s", type=float, default=None)
+    ap.add_argument("--cache", default=None, help="JAX compilation cache dir")
+    args = ap.parse_args(argv)
+    if args.n < 1 or args.steps < 1:
+        ap.error("--n and --steps must be >= 1")
+    args.backend = E.resolve_backend(args.backend)
+    enable_compilation_cache(args.cache)
+    st = Stages(args)
+    check_paths = st.check() if "check" in args.stages else []
+    tune_path = st.tune() if "tune" in args.stages and not st.late() else None
+    hist = []
+    if tune_path is not None and tune_path.exists():
+        hist = [R.TuneStep(**h) for h in json.loads(tune_path.read_text())["history"]]
+    done_tuning = len(hist) >= args.steps
+    best_grid = grid_best(args.out)
+    evals = []
+    if "evaluate" in args.stages and done_tuning and best_grid is not None and not st.late():
+        tuned = hist[-1].alpha
+        ev = st.evaluate(tuned, best_grid)
+        evals = eval_rows(
+            ev,
+            [
+                "paper (α 0.3)",
+                f"sweep's lowest W (α {best_grid[0]:g}, κ_max {best_grid[1]:g})",
+                f"tuned by gradient (from α {args.alpha0:g}, {args.steps} steps)",
+            ],
+        )
+    elif "evaluate" in args.stages and best_grid is None:
+        print(f"no {args.out / 'sweep_kappa_alpha.json'}: run experiments/sweep_kappa_alpha.py first")
+    checks = check_rows([p for p in check_paths if p.exists()])
+    complete = (
+        len(checks) == len(args.alphas) and done_tuning and (bool(evals) or "evaluate" not in args.stages)
+    )
+    if not complete:
+        print("not every stage is done; re-run to resume")
+    meta = {
+        "description": (
+            f"{M.LABELS[args.method]} under DCGT, the same {args.n} random avoid scenes as the sweep (seed "
+            f"{args.seed}, {args.duration:g} s each); gradients and stencils in MJX on "
+            f"{jax.devices()[0].device_kind} ({platform.node()}), evaluation with the {args.backend} backend. "
+            f"Stencil: α(1 + {args.rel_step:g} k), k = −{args.stencil}…{args.stencil}."
+        ),
+        "complete": complete,
+        "device": str(jax.devices()[0]),
+    }
+    report = {
+        "meta": meta,
+        "check": checks,
+        "tune": [h._asdict() for h in hist],
+        "evaluate": evals,
+        "all_within_tolerance": bool(checks) and all(r["rel_err"] <= TOLERANCE for r in checks),
+    }
+    write_text(args.out / "differentiable_alpha.json", json.dumps(report, indent=2, default=float))
+    write_text(args.out / "differentiable_alpha.md", markdown(meta, checks, hist, evals))
+    try:
+        print(
+            "wrote",
+            plot(checks, hist, args.out / "sweep_kappa_alpha.json", args.out / "differentiable_alpha.png"),
+        )
+    except ImportError as e:
+        print(f"figure skipped ({e})")
+    for r in checks:
+        print(
+            f"alpha {r['alpha']:g}: grad {r['grad']:.4f}  FD {r['fd']:.4f}  rel err {100 * r['rel_err']:.1f}%"
+        )
+    for r in evals:
+        print(f"{r['setting']:60s} " + "  ".join(f"{k} {E.fmt(r[k])}" for k, _ in EVAL_FIELDS))
+    return report
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,69 @@
+"""role_tuning's pure parts against closed forms: the jump-robust slope, the barrier, and the Adam loop
+(minimum, resume) on an analytic objective. The through-MJX gradient itself is checked by
+`experiments/differentiable_alpha.py` (minutes per α); `test_sim_rollout` checks a short compiled one."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from dtrt_jax import role_tuning as R
+
+
+def test_robust_slope_ignores_jumps_that_spoil_the_central_difference():
+    al = R.stencil(0.3, 0.01, 6)
+    w = 5.0 - 0.7 * (al - 0.3) + 3.0 * (al - 0.3) ** 2  # smooth piece, slope -0.7 at 0.3
+    w = w + np.where(al > 0.3045, 0.015, 0.0) + np.where(al > 0.311, 0.01, 0.0)  # two event jumps
+    assert R.robust_slope(al, w) == pytest.approx(-0.7, rel=0.01)
+    assert abs(R.central_slope(al, w) + 0.7) > 0.5  # the jumps dominate the plain difference
+
+
+def test_stencil_and_slope_validate_their_input():
+    np.testing.assert_allclose(R.stencil(1.0, 0.1, 2), [0.8, 0.9, 1.0, 1.1, 1.2])
+    with pytest.raises(ValueError, match="rel_step"):
+        R.stencil(1.0, 0.5, 2)
+    with pytest.raises(ValueError, match="odd-length"):
+        R.robust_slope(np.arange(4.0), np.arange(4.0))
+
+
+def test_barrier_wakes_only_near_obstacles():
+    cfg = R.TuneConfig()
+    b = np.asarray(R.barrier(jnp.array([1e3, 0.1, cfg.clearance_safe, 0.0]), cfg))
+    assert b[0] == 0.0 and b[1] < 1e-4
+    assert b[2] == pytest.approx(cfg.barrier_weight * cfg.clearance_scale * np.log(2.0), rel=1e-5)
+    assert b[3] > 15.0  # touching: ~λ c_safe
+
+
+def _quadratic(alpha, key):
+    """W = (log α − log 2)² + 1, no barrier (clearance 1e3): minimum at α = 2."""
+    del key
+    w = (jnp.log(alpha) - jnp.log(2.0)) ** 2 + 1.0
+    far = jnp.asarray(1e3, jnp.float32)
+    zero = jnp.zeros((), jnp.float32)
+    return R.EpisodeValues(w, far, jnp.zeros((), bool), jnp.ones((), bool), zero, w)
+
+
+def test_tune_descends_to_the_minimum_and_resumes_exactly():
+    keys = jax.random.split(jax.random.key(0), 2)
+    cfg = R.TuneConfig(lr=0.05, steps=150)
+    hist, last = R.tune(_quadratic, keys, 0.3, cfg)
+    assert len(hist) == 150
+    assert np.exp(last["u"]) == pytest.approx(2.0, rel=0.03)
+    # gradient on log α: d/du (u − log 2)² = 2 (u − log 2)
+    assert hist[0].grad_log_alpha == pytest.approx(2 * (np.log(0.3) - np.log(2.0)), rel=1e-5)
+    # stopped after 15 steps by on_step, then resumed from the record: the same path
+    part, rec = R.tune(_quadratic, keys, 0.3, cfg, on_step=lambda i, h, r: i < 14)
+    assert len(part) == 15 and rec["done"] == 15
+    rest, last2 = R.tune(_quadratic, keys, 0.3, cfg, start=rec)
+    np.testing.assert_allclose([h.alpha for h in part + rest], [h.alpha for h in hist], rtol=1e-6)
+    assert last2["u"] == pytest.approx(last["u"], rel=1e-6)
+
+
+def test_tune_refuses_a_nan_gradient():
+    def bad(alpha, key):
+        v = _quadratic(alpha, key)
+        w = v.w * jnp.nan
+        return v._replace(w=w, objective=w)
+
+    with pytest.raises(FloatingPointError, match="tuning step 0"):
+        R.tune(bad, jax.random.split(jax.random.key(0), 1), 0.3, R.TuneConfig(steps=2))
