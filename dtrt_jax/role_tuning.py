@@ -15,9 +15,10 @@ What the gradient is. An episode is a smooth function of α between events of th
 100 Hz tick at which it notices an obstacle or starts to guide, `sim.human`): when α moves one of those
 by a tick, W jumps (measured on a 2 s episode: +0.015 J of 5 J when the guiding onset moved by one tick). ``jax.grad`` is the pathwise derivative of the
 smooth piece α lies on; it does not see the jumps. So it is checked against finite differences of the same
-smooth piece: the median of the one-step differences of W over a fine symmetric stencil around α
-(`robust_slope`: each jump spoils one difference, not the median). How much the jumps add on a coarser
-scale is the plain central difference over the whole stencil (`central_slope`), reported beside it.
+smooth piece: the central difference over ±h = ±0.01 α on a symmetric stencil of W around α, with a
+central one-step quotient that is a jump (far from the stencil's median quotient, `jumps`) replaced by its
+nearest jump-free neighbours (`central_difference`). Beside it: the median of the one-step quotients over the whole stencil
+(`robust_slope`) and the plain slope over the whole stencil, jumps included (`central_slope`).
 
 Layering: top-level like `sweep` (above `sim/` and `methods`). `make_objective` and `robust_slope` are
 pure; `tune` runs a Python loop over optimiser steps (each one compiled call) and returns its history.
@@ -117,15 +118,46 @@ def stencil(alpha: float, rel_step: float, n: int) -> np.ndarray:
     return alpha * (1.0 + rel_step * np.arange(-n, n + 1))
 
 
-def robust_slope(alphas: np.ndarray, w: np.ndarray) -> float:
-    """Median of the one-step difference quotients of w (2n + 1,) over the symmetric stencil ``alphas``:
-    the slope of the smooth piece at the centre, unaffected by up to n − 1 jumps in the stencil."""
+def _quotients(alphas: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     a, v = np.asarray(alphas, np.float64), np.asarray(w, np.float64)
     if a.ndim != 1 or a.shape != v.shape or a.size < 3 or a.size % 2 == 0:
-        raise ValueError(
-            f"robust_slope needs matching odd-length (>= 3) 1-D arrays, got {a.shape}, {v.shape}"
-        )
-    return float(np.median(np.diff(v) / np.diff(a)))
+        raise ValueError(f"need matching odd-length (>= 3) 1-D arrays, got {a.shape}, {v.shape}")
+    return a, np.diff(v) / np.diff(a)
+
+
+def jumps(alphas: np.ndarray, w: np.ndarray, k: float = 5.0) -> np.ndarray:
+    """(2n,) bool: the one-step difference quotients of w over the stencil that are jumps — more than ``k``
+    robust standard deviations (1.4826 MAD) from their median."""
+    _, q = _quotients(alphas, w)
+    med = np.median(q)
+    mad = 1.4826 * np.median(np.abs(q - med))
+    return np.abs(q - med) > k * max(mad, 1e-12 * max(abs(med), 1.0))
+
+
+def central_difference(alphas: np.ndarray, w: np.ndarray) -> tuple[float, int]:
+    """The central difference (w(α + h) − w(α − h)) / 2h at the stencil's centre, of the smooth piece: a
+    one-step quotient that is a jump (`jumps`) is replaced by the mean of the nearest jump-free quotients on
+    either side first. Returns (slope, how many of the two central quotients were replaced)."""
+    a, q = _quotients(alphas, w)
+    bad = jumps(alphas, w)
+    if bad.all():
+        raise ValueError("every one-step quotient of the stencil is a jump")
+    clean = q.copy()
+    for i in np.flatnonzero(bad):
+        left = [q[k] for k in range(i - 1, -1, -1) if not bad[k]][:1]
+        right = [q[k] for k in range(i + 1, q.size) if not bad[k]][:1]
+        clean[i] = np.mean(left + right)
+    c = a.size // 2
+    h_l, h_r = a[c] - a[c - 1], a[c + 1] - a[c]
+    slope = (clean[c - 1] * h_l + clean[c] * h_r) / (h_l + h_r)
+    return float(slope), int(bad[c - 1]) + int(bad[c])
+
+
+def robust_slope(alphas: np.ndarray, w: np.ndarray) -> float:
+    """Median of the one-step difference quotients of w (2n + 1,) over the symmetric stencil ``alphas``:
+    unaffected by up to n − 1 jumps, but it averages the slope over the stencil (biased where W curves)."""
+    _, q = _quotients(alphas, w)
+    return float(np.median(q))
 
 
 def central_slope(alphas: np.ndarray, w: np.ndarray) -> float:
@@ -221,7 +253,9 @@ __all__ = [
     "TuneConfig",
     "TuneStep",
     "barrier",
+    "central_difference",
     "central_slope",
+    "jumps",
     "make_objective",
     "per_scene_gradient",
     "resume_record",

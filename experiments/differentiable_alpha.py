@@ -119,11 +119,22 @@ class Stages:
         return paths
 
     # -- 2 --------------------------------------------------------------------------------------------
+    def _tune_fp(self) -> str:
+        a = self.args
+        return _fingerprint(a, self.method, self.sim_cfg, "tune", alpha0=a.alpha0, lr=a.lr)
+
+    def tune_history(self) -> list[R.TuneStep]:
+        """The steps the tuning has done so far (its file checked against this configuration)."""
+        path = self.dir / "tune.json"
+        if not _check_fp_file(path, self._tune_fp()):
+            return []
+        return [R.TuneStep(**h) for h in json.loads(path.read_text())["history"]]
+
     def tune(self) -> Path:
         a = self.args
         path = self.dir / "tune.json"
         cfg = R.TuneConfig(lr=a.lr, steps=a.steps)
-        fp = _fingerprint(a, self.method, self.sim_cfg, "tune", alpha0=a.alpha0, lr=a.lr)
+        fp = self._tune_fp()
         hist, start, t_used = [], None, 0.0
         if _check_fp_file(path, fp):
             rec = json.loads(path.read_text())
@@ -211,8 +222,7 @@ def check_rows(paths: list[Path]) -> list[dict]:
             al, w, g = z["stencil"], z["w"], z["grad"]
             alpha = float(z["alpha"])
             w_mean = w.mean(1)
-            fd = R.robust_slope(al, w_mean)
-            coarse = R.central_slope(al, w_mean)
+            fd, replaced = R.central_difference(al, w_mean)
             grad = float(g.mean())
             rows.append(
                 {
@@ -221,9 +231,13 @@ def check_rows(paths: list[Path]) -> list[dict]:
                     "grad": grad,
                     "grad_scenes": g.tolist(),
                     "fd": fd,
-                    "fd_scenes": [R.robust_slope(al, w[:, i]) for i in range(w.shape[1])],
+                    "h": float(al[al.size // 2 + 1] - al[al.size // 2]),
+                    "fd_jumps_replaced": replaced,
+                    "fd_scenes": [R.central_difference(al, w[:, i])[0] for i in range(w.shape[1])],
                     "rel_err": abs(grad - fd) / max(abs(fd), 1e-12),
-                    "coarse": coarse,
+                    "median_quotient": R.robust_slope(al, w_mean),
+                    "coarse": R.central_slope(al, w_mean),
+                    "jumps": int(R.jumps(al, w_mean).sum()),
                     "stencil": al.tolist(),
                     "w_stencil": w_mean.tolist(),
                 }
@@ -262,18 +276,21 @@ def markdown(meta, checks, tune_hist, evals) -> str:
     L += [
         "## Gradient vs finite differences",
         "",
-        "dW/dα: mean over the scenes of jax.grad (pathwise, through the compiled loop); FD: median of the "
-        "one-step difference quotients of the scene-mean W over the stencil (the smooth piece's slope); "
-        "coarse: (W(α_max) − W(α_min)) / (α_max − α_min) over the stencil, jumps of the simulated human's "
-        "event ticks included.",
+        "dW/dα: mean over the scenes of jax.grad (pathwise, through the compiled loop); FD: central "
+        "difference of the scene-mean W over ±h (a central quotient that is a jump of the simulated human's "
+        "event ticks replaced by its neighbours); median: of the one-step quotients over the whole stencil; "
+        "stencil slope: "
+        "(W(α_max) − W(α_min)) / (α_max − α_min), jumps included.",
         "",
-        "| α | W [J] | dW/dα (grad) | dW/dα (FD) | |grad − FD| / |FD| | within 5% | coarse slope | stencil |",
-        "|---|---|---|---|---|---|---|---|",
+        "| α | W [J] | dW/dα (grad) | dW/dα (FD) | h | |grad − FD| / |FD| | within 5% | median | "
+        "stencil slope | jumps in the stencil | stencil |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in checks:
         L.append(
-            f"| {r['alpha']:g} | {r['w']:.3f} | {r['grad']:.4f} | {r['fd']:.4f} | {100 * r['rel_err']:.1f}% | "
-            f"{'yes' if r['rel_err'] <= TOLERANCE else 'no'} | {r['coarse']:.4f} | "
+            f"| {r['alpha']:g} | {r['w']:.3f} | {r['grad']:.4f} | {r['fd']:.4f} | {r['h']:.4g} | "
+            f"{100 * r['rel_err']:.1f}% | {'yes' if r['rel_err'] <= TOLERANCE else 'no'} | "
+            f"{r['median_quotient']:.4f} | {r['coarse']:.4f} | {r['jumps']} | "
             f"{r['stencil'][0]:.4g}…{r['stencil'][-1]:.4g} ({len(r['stencil'])} pts) |"
         )
     if tune_hist:
@@ -352,7 +369,7 @@ def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--method", default="dtrt", choices=("dtrt", "franceschi"))
     ap.add_argument(
-        "--alphas", type=float, nargs="+", default=[0.1, 0.3, 1.0], help="where to check the gradient"
+        "--alphas", type=float, nargs="+", default=[0.1, 0.3, 0.5, 1.0], help="where to check the gradient"
     )
     ap.add_argument("--rel-step", type=float, default=0.01, help="stencil spacing, relative to α")
     ap.add_argument("--stencil", type=int, default=6, help="n: 2n + 1 stencil points")
@@ -374,10 +391,9 @@ def main(argv=None) -> dict:
     enable_compilation_cache(args.cache)
     st = Stages(args)
     check_paths = st.check() if "check" in args.stages else []
-    tune_path = st.tune() if "tune" in args.stages and not st.late() else None
-    hist = []
-    if tune_path is not None and tune_path.exists():
-        hist = [R.TuneStep(**h) for h in json.loads(tune_path.read_text())["history"]]
+    if "tune" in args.stages and not st.late():
+        st.tune()
+    hist = st.tune_history()  # what the tuning has done so far (also when this run did none of it)
     done_tuning = len(hist) >= args.steps
     best_grid = grid_best(args.out)
     evals = []

@@ -18,6 +18,19 @@ def test_robust_slope_ignores_jumps_that_spoil_the_central_difference():
     assert abs(R.central_slope(al, w) + 0.7) > 0.5  # the jumps dominate the plain difference
 
 
+def test_central_difference_of_the_smooth_piece_with_a_jump_beside_the_centre():
+    al = R.stencil(1.0, 0.01, 6)
+    w = 5.0 + 0.7 * (al - 1.0) - 100.0 * (al - 1.0) ** 3  # slope 0.7 - 300 x^2: steepest at the centre
+    np.testing.assert_array_equal(R.jumps(al, w), False)
+    slope, replaced = R.central_difference(al, w)
+    assert replaced == 0 and slope == pytest.approx(0.7 - 100.0 * 1e-4, rel=1e-9)  # exact for a cubic
+    assert R.robust_slope(al, w) < 0.6  # the median over a stencil where the slope peaks is biased low
+    jumped = w + np.where(al > 1.005, 0.02, 0.0)  # an event jump between alpha and alpha + h
+    assert np.flatnonzero(R.jumps(al, jumped)).tolist() == [6]
+    slope, replaced = R.central_difference(al, jumped)
+    assert replaced == 1 and slope == pytest.approx(0.69, rel=0.03)  # the neighbours stand in for it
+
+
 def test_stencil_and_slope_validate_their_input():
     np.testing.assert_allclose(R.stencil(1.0, 0.1, 2), [0.8, 0.9, 1.0, 1.1, 1.2])
     with pytest.raises(ValueError, match="rel_step"):
