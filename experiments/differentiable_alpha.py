@@ -1,6 +1,6 @@
 """Differentiable role allocation (issue 8, item 4): ``jax.grad`` of the human work W with respect to the DCGT
 slope α through the whole closed loop in MJX (DTRT forecasts, κ, the DCGT gains from the differentiable CARE,
-the admittance step, the IK and the MJX physics), checked against finite differences at three α, then a short
+the admittance step, the IK and the MJX physics), checked against finite differences at several α (default 0.1, 0.3, 0.5, 1), then a short
 Adam tuning of α on the sweep's scenes, reported beside the sweep's best grid point
 (`dtrt_jax.role_tuning`; what the gradient is and how it is checked: that module's docstring).
 
@@ -16,6 +16,7 @@ Stages, each resumable (files under ``<out>/diffalpha/``, refused when written u
 Writes ``<out>/differentiable_alpha.md|json`` and ``<out>/differentiable_alpha.png``.
 
     python experiments/differentiable_alpha.py                         # CPU: 4 scenes (the sweep's seed 2000)
+    python experiments/differentiable_alpha.py --stages check tune      # without the evaluation
     python experiments/differentiable_alpha.py --n 16 --deadline-s 280 # GPU chunks (repeat until done)
 """
 
