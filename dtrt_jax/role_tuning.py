@@ -92,22 +92,20 @@ def make_objective(
     return values
 
 
+def _field(values: Callable, field: str) -> Callable:
+    """``(alpha, key) -> ()``: one `EpisodeValues` field of ``values``."""
+    return lambda alpha, key: getattr(values(alpha, key), field)
+
+
 def per_scene_gradient(values: Callable, field: str = "w") -> Callable:
     """``jit(g)(alpha (), keys (m,)) -> (value (m,), d value / d alpha (m,))`` of one `EpisodeValues`
     field, per scene (one compiled program: vmap over the scenes of value_and_grad)."""
-
-    def one(alpha, key):
-        return getattr(values(alpha, key), field)
-
-    return jax.jit(jax.vmap(jax.value_and_grad(one), in_axes=(None, 0)))
+    return jax.jit(jax.vmap(jax.value_and_grad(_field(values, field)), in_axes=(None, 0)))
 
 
 def stencil_values(values: Callable, field: str = "w") -> Callable:
     """``jit(f)(alphas (A,), keys (m,)) -> (A, m)`` of one field: every α × every scene in one program."""
-
-    def one(alpha, key):
-        return getattr(values(alpha, key), field)
-
+    one = _field(values, field)
     return jax.jit(jax.vmap(jax.vmap(one, in_axes=(None, 0)), in_axes=(0, None)))
 
 

@@ -51,15 +51,16 @@ def _fingerprint(args, method, sim_cfg, stage: str, **extra) -> str:
 
 
 def _check_fp_file(path: Path, fp: str) -> bool:
-    """Whether a stage file exists under this fingerprint (another one is an error naming the file)."""
+    """Whether a stage file exists under this fingerprint (another one is an error naming the file): npz
+    files through `phrc_eval.chunk_done`, the tuning's JSON by its ``fingerprint`` field."""
+    try:
+        if path.suffix != ".json":
+            return E.chunk_done(path, fp)
+    except ValueError as e:
+        raise SystemExit(str(e)) from None
     if not path.exists():
         return False
-    if path.suffix == ".json":
-        got = json.loads(path.read_text()).get("fingerprint")
-    else:
-        with np.load(path, allow_pickle=False) as z:
-            got = str(z["fingerprint"]) if "fingerprint" in z.files else None
-    if got != fp:
+    if json.loads(path.read_text()).get("fingerprint") != fp:
         raise SystemExit(
             f"{path} was written under another configuration (method, simulator, scenes or tuning); "
             "move it away or pass another --out"
@@ -76,7 +77,7 @@ class Stages:
         self.sim_cfg = M.sim_config(args.method, C.SimConfig(duration=args.duration, record_series=False))
         self.keys = E.scene_keys(args.seed, args.n)
         self.dir = args.out / "diffalpha"
-        self._values = None
+        self._values = self._grad = self._stencil = None
         self.t0 = time.perf_counter()
 
     def late(self) -> bool:
@@ -88,6 +89,13 @@ class Stages:
         if self._values is None:
             self._values = R.make_objective(self.sim_cfg, self.method)
         return self._values
+
+    def _compiled(self):
+        """The check's two jitted functions, built once for every α."""
+        if self._grad is None:
+            self._grad = R.per_scene_gradient(self.values)
+            self._stencil = R.stencil_values(self.values)
+        return self._grad, self._stencil
 
     # -- 1 --------------------------------------------------------------------------------------------
     def check(self) -> list[Path]:
@@ -102,12 +110,13 @@ class Stages:
             if self.late():
                 self.log("deadline reached before the check of alpha", alpha)
                 break
+            grad_fn, stencil_fn = self._compiled()
             t = time.perf_counter()
-            w0, g = jax.block_until_ready(R.per_scene_gradient(self.values)(np.float32(alpha), self.keys))
+            w0, g = jax.block_until_ready(grad_fn(np.float32(alpha), self.keys))
             t_grad = time.perf_counter() - t
             al = R.stencil(alpha, a.rel_step, a.stencil)
             t = time.perf_counter()
-            w = jax.block_until_ready(R.stencil_values(self.values)(np.asarray(al, np.float32), self.keys))
+            w = jax.block_until_ready(stencil_fn(np.asarray(al, np.float32), self.keys))
             t_fd = time.perf_counter() - t
             save_npz(
                 path, alpha=np.float64(alpha), w0=np.asarray(w0), grad=np.asarray(g), stencil=al,
@@ -196,7 +205,7 @@ class Stages:
         per = sweep.run_settings(run, sp, self.keys, 1.0 / sim_cfg.control_hz)
         save_npz(
             path,
-            **{k: v for k, v in per.items()},
+            **per,
             alphas=np.array([s.alpha for s in settings]),
             kappa_max=np.array([s.kappa_max for s in settings]),
             seconds=time.perf_counter() - t,

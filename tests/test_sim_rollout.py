@@ -154,8 +154,8 @@ def test_forward_mode_derivative_through_physics_matches_finite_differences():
 
 def test_reverse_mode_gradient_through_the_compiled_loop_is_finite_and_matches_finite_differences():
     """jit(grad) of the final error w.r.t. the impedance stiffness through 0.3 s of controller + IK + MJX
-    physics vs central differences. Without rematerialising the physics step the compiled gradient was NaN
-    from 0.06 s on (finite op by op)."""
+    physics vs central differences. Stepping with mjx.step itself, the compiled gradient was NaN from 0.06 s
+    on (finite op by op); the loop now steps with `sim.mjx_step`."""
     cfg = dataclasses.replace(CFG, duration=0.3, record_series=False)
     sim = rollout.make_simulator(cfg, controllers.impedance_controller(DT))
     key = jax.random.key(3)

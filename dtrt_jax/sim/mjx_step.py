@@ -1,12 +1,13 @@
 """One MJX physics step, ``step(m, d) -> d``, with the same values as ``mjx.step`` and a reverse-mode
 derivative that holds the constraint response (contacts, joint limits) fixed.
 
-Why. Differentiating ``mjx.step`` itself through an episode of the UR5 model gives NaN gradients: the model
-always has constraint rows (six joint limits, the arm–obstacle contact candidates), inactive almost always,
-and the backward pass through the collision functions, the constraint construction and the one-iteration
-Newton solver with its line search multiplies zero cotangents by infinite partials (0·∞ = NaN; measured:
-NaN from tick 926–933 of a 10 s avoid episode, and from 0.06 s of an obstacle-free one, whichever of
-those ops the compiler leaves exposed; with no constraint rows at all the same episode's gradient is finite).
+Why. Differentiating ``mjx.step`` itself through an episode of the UR5 model gives NaN gradients. The model
+always has constraint rows (six joint limits, the arm–obstacle contact candidates: 20 rows), inactive almost
+always. Measured: NaN from tick 926–933 of a 10 s avoid episode (which tick depends on how the program is
+compiled); still NaN with the contacts removed; finite with contacts and joint limits removed (but then MJX
+skips the force sensor); finite with this step. The likely mechanism (inferred, not traced op by op): the
+backward pass through collision detection, the constraint rows and the one-iteration Newton solver with its
+line search multiplies zero cotangents by infinite partials (0·∞ = NaN).
 
 What the derivative is. The forward pass is ``mjx.step``'s (`forward.forward`, then the model's
 integrator), step for step: the same functions in the same order. For the derivative, collision detection
