@@ -185,7 +185,32 @@ def index_page(
         outs = ", ".join(link(o) for o in st.outputs)
         log = f" ([log]({os.path.relpath(r['log'], results)}))" if r.get("log") else ""
         lines.append(f"| {r['name']} | {st.what} | {r['seconds']:.0f} | {r['status']}{log} | {outs} |")
+    lines += gpu_section(results)
     return "\n".join(lines) + "\n"
+
+
+def gpu_section(results: Path) -> list[str]:
+    """Index lines for the GPU runs kept in ``results/gpu`` (one device call of
+    `experiments/phrc8_gpu_run.sh`, not re-run by this command): its tables and figures, chunks left out."""
+    gpu = results / "gpu"
+    files = sorted(
+        f
+        for f in gpu.rglob("*")
+        if f.suffix in (".md", ".png") and not any(part.endswith("_chunks") for part in f.parts)
+    )
+    if not files:
+        return []
+    card = (
+        (gpu / "gpu.txt").read_text().splitlines()[-1].split(",")[0]
+        if (gpu / "gpu.txt").exists()
+        else "a GPU"
+    )
+    links = ", ".join(f"[{f.relative_to(gpu)}]({os.path.relpath(f, results)})" for f in files)
+    return [
+        "",
+        f"GPU runs on {card} (`experiments/phrc8_gpu_run.sh`, one device call; not re-run by this command): "
+        f"{links}.",
+    ]
 
 
 def reproduce(

@@ -10,14 +10,18 @@ Stages, each resumable (files under ``<out>/diffalpha/``, refused when written u
    scenes) and W on a stencil of 2n + 1 points α(1 + r k) (one compiled call) -> ``check_<α>.npz``;
 2. ``tune``: ``--steps`` Adam steps on log α from ``--alpha0`` of the scene-mean W + clearance barrier ->
    ``tune.json`` after every step (a deadline stops between steps; the next run goes on);
-3. ``evaluate``: the paper's α, the sweep's lowest-W grid point (from ``<out>/sweep_kappa_alpha.json``) and
-   the tuned α on the same scenes with the sweep's metrics (``--backend``) -> ``evaluate.npz``.
+3. ``evaluate``: the paper's α, the sweep's lowest-W grid point (from ``<out>/sweep_kappa_alpha.json``; also
+   its lowest at the tuning's κ_max 0.999 when that is another point) and the tuned α (the tuning step of the
+   lowest objective) on the same scenes with the sweep's metrics (``--backend``) -> ``evaluate.npz``.
 
 Writes ``<out>/differentiable_alpha.md|json`` and ``<out>/differentiable_alpha.png``.
 
     python experiments/differentiable_alpha.py                         # CPU: 4 scenes (the sweep's seed 2000)
     python experiments/differentiable_alpha.py --stages check tune      # without the evaluation
-    python experiments/differentiable_alpha.py --n 16 --deadline-s 280 # GPU chunks (repeat until done)
+    python experiments/differentiable_alpha.py --stages tune --n 16 --seed 3000 --out runs/n16   # more scenes
+
+On a GPU (H100) the first check call over 16 scenes (its compile, the gradient and the 208-episode stencil)
+had not finished after 7.5 minutes, more than a device chunk may take; the CPU is where this runs for now.
 """
 
 from __future__ import annotations
@@ -180,14 +184,11 @@ class Stages:
         return path
 
     # -- 3 --------------------------------------------------------------------------------------------
-    def evaluate(self, tuned_alpha: float, grid_best: tuple[float, float]) -> Path:
+    def evaluate(self, settings: list[sweep.Setting]) -> Path:
+        """``settings`` (the paper's, the sweep's grid points, the tuned α) on the check's scenes with the
+        sweep's metrics -> ``evaluate.npz`` (reused while the configuration and the settings are the same)."""
         a = self.args
         path = self.dir / "evaluate.npz"
-        settings = [
-            sweep.Setting(PAPER_ALPHA, PAPER_KMAX),
-            sweep.Setting(*grid_best),
-            sweep.Setting(float(np.float32(tuned_alpha)), PAPER_KMAX),
-        ]
         fp = _fingerprint(
             a,
             self.method,
@@ -214,15 +215,52 @@ class Stages:
         return path
 
 
-def grid_best(out: Path) -> tuple[float, float] | None:
-    """(α, κ_max) of the sweep's lowest-W eligible setting, from ``<out>/sweep_kappa_alpha.json``."""
+def grid_best(out: Path, kappa_max: float | None = None) -> tuple[float, float] | None:
+    """(α, κ_max) of the sweep's lowest-W eligible force-driven setting (no more collisions, no fewer
+    successes than the paper's; the fixed-κ variants are no candidates: the tuning moves α of the force-driven
+    κ), from ``<out>/sweep_kappa_alpha.json``; with ``kappa_max``, the lowest among those of that κ_max."""
     p = out / "sweep_kappa_alpha.json"
     if not p.exists():
         return None
     rep = json.loads(p.read_text())
-    name = rep["best"]["lowest_w"]
-    row = next(r for r in rep["settings"] if r["setting"] == name)
+    ok = [
+        r
+        for r in rep["settings"]
+        if r["setting"] in rep["best"]["eligible"]
+        and r["kappa_fixed"] is None
+        and (kappa_max is None or abs(r["kappa_max"] - kappa_max) < 1e-9)
+    ]
+    if not ok:
+        return None
+    row = min(ok, key=lambda r: r["w"]["mean"])
     return float(row["alpha"]), float(row["kappa_max"])
+
+
+def best_step(hist: list[R.TuneStep]) -> int:
+    """The tuning step of the lowest objective (Adam's last iterate may have overshot the minimum)."""
+    return min(range(len(hist)), key=lambda i: hist[i].objective)
+
+
+def eval_settings(args, hist, best_grid, best_at_kmax) -> tuple[list[sweep.Setting], list[str]]:
+    """The evaluation's settings and labels: the paper's, the sweep's lowest W (overall, and at the tuning's
+    κ_max when that is another point), and the tuned α (the tuning's lowest-objective step)."""
+    i = best_step(hist)
+    rows = [(sweep.Setting(PAPER_ALPHA, PAPER_KMAX), f"paper (α {PAPER_ALPHA:g})")]
+    rows.append((sweep.Setting(*best_grid), f"sweep's lowest W (α {best_grid[0]:g}, κ_max {best_grid[1]:g})"))
+    if best_at_kmax is not None and best_at_kmax != best_grid:
+        rows.append(
+            (
+                sweep.Setting(*best_at_kmax),
+                f"sweep's lowest W at κ_max {PAPER_KMAX:g} (α {best_at_kmax[0]:g})",
+            )
+        )
+    rows.append(
+        (
+            sweep.Setting(float(np.float32(hist[i].alpha)), PAPER_KMAX),
+            f"tuned by gradient (from α {args.alpha0:g}; step {i} of {len(hist)}, the lowest objective)",
+        )
+    )
+    return [r[0] for r in rows], [r[1] for r in rows]
 
 
 def check_rows(paths: list[Path]) -> list[dict]:
@@ -307,9 +345,10 @@ def markdown(meta, checks, tune_hist, evals) -> str:
         L += ["", "## Tuning (Adam on log α, scene-mean W + clearance barrier)", ""]
         L += ["| step | α | objective [J] | W [J] | barrier [J] | dJ/dlog α | min clearance [m] |"]
         L += ["|---|---|---|---|---|---|---|"]
+        best = best_step(tune_hist)
         for i, h in enumerate(tune_hist):
             L.append(
-                f"| {i} | {h.alpha:.4g} | {h.objective:.4f} | {h.w:.4f} | {h.barrier:.2e} | "
+                f"| {i}{' (lowest)' if i == best else ''} | {h.alpha:.4g} | {h.objective:.4f} | {h.w:.4f} | {h.barrier:.2e} | "
                 f"{h.grad_log_alpha:.4f} | {h.min_clearance:.3f} |"
             )
     if evals:
@@ -349,6 +388,8 @@ def plot(checks, tune_hist, sweep_json: Path, path: Path) -> Path:
         ax.plot([r["alpha"]], [r["w"]], "r*", ms=10)
     if tune_hist:
         ax.plot([h.alpha for h in tune_hist], [h.w for h in tune_hist], "k.--", label="Adam steps")
+        b = tune_hist[best_step(tune_hist)]
+        ax.plot([b.alpha], [b.w], "ks", ms=8, mfc="none", label=f"tuned α {b.alpha:.3g}")
     ax.set_xscale("log")
     ax.set_xlabel("α [1/N]")
     ax.set_ylabel("W [J] (mean over scenes)")
@@ -408,16 +449,8 @@ def main(argv=None) -> dict:
     best_grid = grid_best(args.out)
     evals = []
     if "evaluate" in args.stages and done_tuning and best_grid is not None and not st.late():
-        tuned = hist[-1].alpha
-        ev = st.evaluate(tuned, best_grid)
-        evals = eval_rows(
-            ev,
-            [
-                "paper (α 0.3)",
-                f"sweep's lowest W (α {best_grid[0]:g}, κ_max {best_grid[1]:g})",
-                f"tuned by gradient (from α {args.alpha0:g}, {args.steps} steps)",
-            ],
-        )
+        settings, labels = eval_settings(args, hist, best_grid, grid_best(args.out, PAPER_KMAX))
+        evals = eval_rows(st.evaluate(settings), labels)
     elif "evaluate" in args.stages and best_grid is None:
         print(f"no {args.out / 'sweep_kappa_alpha.json'}: run experiments/sweep_kappa_alpha.py first")
     checks = check_rows([p for p in check_paths if p.exists()])

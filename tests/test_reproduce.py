@@ -65,3 +65,15 @@ def test_kept_outputs_skip_a_keep_existing_stage(tmp_path):
     assert reproduce.run_stage(st, tmp_path, runner=lambda *a, **k: 1)["status"].startswith("kept")
     st = dataclasses.replace(st, keep_existing=False)
     assert reproduce.run_stage(st, tmp_path, runner=lambda *a, **k: 1)["status"] == "failed (exit 1)"
+
+
+def test_the_index_links_the_kept_gpu_runs(tmp_path):
+    (tmp_path / "gpu" / "sweep_chunks").mkdir(parents=True)
+    (tmp_path / "gpu" / "gpu.txt").write_text("name, memory.total [MiB]\nNVIDIA H100 80GB HBM3, 81559 MiB\n")
+    for f in ("sweep_kappa_alpha.md", "fig5_phrc.png", "sweep_chunks/x.md", "sweep.log"):
+        (tmp_path / "gpu" / f).write_text("")
+    lines = reproduce.gpu_section(tmp_path)
+    assert "NVIDIA H100 80GB HBM3" in lines[-1]
+    assert "[sweep_kappa_alpha.md](gpu/sweep_kappa_alpha.md)" in lines[-1] and "fig5_phrc.png" in lines[-1]
+    assert "x.md" not in lines[-1] and "sweep.log" not in lines[-1]
+    assert reproduce.gpu_section(tmp_path / "none") == []
