@@ -18,7 +18,7 @@ Writes ``<out>/differentiable_alpha.md|json`` and ``<out>/differentiable_alpha.p
 
     python experiments/differentiable_alpha.py                         # CPU: 4 scenes (the sweep's seed 2000)
     python experiments/differentiable_alpha.py --stages check tune      # without the evaluation
-    python experiments/differentiable_alpha.py --stages tune --n 16 --seed 3000 --out runs/n16   # more scenes
+    python experiments/differentiable_alpha.py --stages tune --n 16 --seed 3000 --out results/diffalpha_n16  # more scenes
 
 On a GPU (H100) the first check call over 16 scenes (its compile, the gradient and the 208-episode stencil)
 had not finished after 7.5 minutes, more than a device chunk may take; the CPU is where this runs for now.
@@ -44,6 +44,8 @@ from dtrt_jax import sweep
 from dtrt_jax.fileio import enable_compilation_cache, save_npz, write_text
 
 PAPER_ALPHA, PAPER_KMAX = 0.3, 0.999
+SWEEP_SEED = 2000
+"""the sweep's scene seed (`sweep_kappa_alpha.py --seed`)"""
 TOLERANCE = 0.05
 """the issue's acceptance: gradient within 5% of the finite difference"""
 
@@ -318,10 +320,8 @@ def eval_rows(path: Path, labels: list[str]) -> list[dict]:
     return rows
 
 
-def markdown(meta, checks, tune_hist, evals) -> str:
-    L = ["# Differentiable role allocation: dW/dα through the MJX loop, and α tuned by gradient", ""]
-    L += [meta["description"], ""]
-    L += [
+def check_table(checks) -> list[str]:
+    L = [
         "## Gradient vs finite differences",
         "",
         "dW/dα: mean over the scenes of jax.grad (pathwise, through the compiled loop); FD: central "
@@ -341,8 +341,16 @@ def markdown(meta, checks, tune_hist, evals) -> str:
             f"{r['median_quotient']:.4f} | {r['coarse']:.4f} | {r['jumps']} | "
             f"{r['stencil'][0]:.4g}…{r['stencil'][-1]:.4g} ({len(r['stencil'])} pts) |"
         )
+    return L + [""]
+
+
+def markdown(meta, checks, tune_hist, evals) -> str:
+    L = ["# Differentiable role allocation: dW/dα through the MJX loop, and α tuned by gradient", ""]
+    L += [meta["description"], ""]
+    if checks:
+        L += check_table(checks)
     if tune_hist:
-        L += ["", "## Tuning (Adam on log α, scene-mean W + clearance barrier)", ""]
+        L += ["## Tuning (Adam on log α, scene-mean W + clearance barrier)", ""]
         L += ["| step | α | objective [J] | W [J] | barrier [J] | dJ/dlog α | min clearance [m] |"]
         L += ["|---|---|---|---|---|---|---|"]
         best = best_step(tune_hist)
@@ -425,7 +433,7 @@ def main(argv=None) -> dict:
     ap.add_argument("--rel-step", type=float, default=0.01, help="stencil spacing, relative to α")
     ap.add_argument("--stencil", type=int, default=6, help="n: 2n + 1 stencil points")
     ap.add_argument("--n", type=int, default=4, help="scenes")
-    ap.add_argument("--seed", type=int, default=2000, help="scene seed (the sweep's)")
+    ap.add_argument("--seed", type=int, default=SWEEP_SEED, help="scene seed (the sweep's)")
     ap.add_argument("--duration", type=float, default=10.0)
     ap.add_argument("--alpha0", type=float, default=PAPER_ALPHA, help="where the tuning starts")
     ap.add_argument("--steps", type=int, default=8)
@@ -455,14 +463,17 @@ def main(argv=None) -> dict:
         print(f"no {args.out / 'sweep_kappa_alpha.json'}: run experiments/sweep_kappa_alpha.py first")
     checks = check_rows([p for p in check_paths if p.exists()])
     complete = (
-        len(checks) == len(args.alphas) and done_tuning and (bool(evals) or "evaluate" not in args.stages)
+        (len(checks) == len(args.alphas) or "check" not in args.stages)
+        and (done_tuning or "tune" not in args.stages)
+        and (bool(evals) or "evaluate" not in args.stages)
     )
     if not complete:
         print("not every stage is done; re-run to resume")
+    seed_note = ", the sweep's" if args.seed == SWEEP_SEED else ""
     meta = {
         "description": (
-            f"{M.LABELS[args.method]} under DCGT, the same {args.n} random avoid scenes as the sweep (seed "
-            f"{args.seed}, {args.duration:g} s each); gradients and stencils in MJX on "
+            f"{M.LABELS[args.method]} under DCGT, the same {args.n} random avoid scenes for every α (seed "
+            f"{args.seed}{seed_note}, {args.duration:g} s each); gradients and stencils in MJX on "
             f"{jax.devices()[0].device_kind} ({platform.node()}), evaluation with the {args.backend} backend. "
             f"Stencil: α(1 + {args.rel_step:g} k), k = −{args.stencil}…{args.stencil}."
         ),

@@ -4,7 +4,7 @@
 # minutes; each stage also runs under `timeout` with what is left of BUDGET, and everything done so far is
 # packed into $OUT/gpu.tgz after every stage (the device returns at most 8 files, and nothing of a call
 # killed at its limit). Resumable across calls: an earlier call's archive, unpacked into results/gpu/
-# (untracked, so it travels with the tree), is copied back into the work folder first.
+# (it travels with the tree; delete a stage's files there to recompute it), is copied into the work folder first.
 #   run from the repository root, with .whl carried (../shared/tools/device-wheels.sh):
 #     BUDGET=520 STAGES="sweep metrics" bash experiments/phrc8_gpu_run.sh
 #     STAGES=tuned EVAL_ALPHAS="0.3 0.959" bash ...   # α values (κ_max 0.999) on the sweep's 1024 scenes
@@ -39,6 +39,7 @@ for s in $STAGES; do
              --out "$RES" ;;
     tuned) stage tuned python3 experiments/sweep_kappa_alpha.py --alphas ${EVAL_ALPHAS:?} --kappa-max 0.999 --fixed \
              --n "${N_SWEEP:-1024}" --chunk "${N_SWEEP:-1024}" --backend mjx --out "$RES/tuned" ;;
+    # the differentiable-α check: its first call over 16 scenes had not finished after 7.5 min on an H100
     alpha) stage alpha python3 experiments/differentiable_alpha.py --n "${N_ALPHA:-16}" --alphas ${ALPHAS:-0.3} \
              --stages check --backend mjx --out "$RES" ;;
     *) echo "unknown stage $s" ;;
