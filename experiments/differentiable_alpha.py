@@ -373,6 +373,22 @@ def markdown(meta, checks, tune_hist, evals) -> str:
     return "\n".join(L)
 
 
+def _force_driven_w(paths: list[Path], kappa_max: float) -> tuple[list[float], list[float], int] | None:
+    """(α, mean W, scenes) of the force-driven settings of ``kappa_max`` in sweep reports (merged)."""
+    pts, n = {}, 0
+    for p in paths:
+        if p.exists():
+            rep = json.loads(p.read_text())
+            for r in rep["settings"]:
+                if r["kappa_fixed"] is None and abs(r["kappa_max"] - kappa_max) < 1e-9:
+                    pts[r["alpha"]] = r["w"]["mean"]
+                    n = r["w"].get("n", n)
+    if not pts:
+        return None
+    al = sorted(pts)
+    return al, [pts[a] for a in al], n
+
+
 def plot(checks, tune_hist, sweep_json: Path, path: Path) -> Path:
     import matplotlib
 
@@ -388,8 +404,17 @@ def plot(checks, tune_hist, sweep_json: Path, path: Path) -> Path:
         for km in sorted({r["kappa_max"] for r in rows}):
             rr = sorted((r for r in rows if r["kappa_max"] == km), key=lambda r: r["alpha"])
             ax.plot(
-                [r["alpha"] for r in rr], [r["w"]["mean"] for r in rr], "o-", label=f"sweep, κ_max {km:g}"
+                [r["alpha"] for r in rr],
+                [r["w"]["mean"] for r in rr],
+                "o-",
+                label=f"sweep, κ_max {km:g}, {rr[0]['w'].get('n', '?')} scenes",
             )
+    gpu = sweep_json.parent / "gpu"  # the GPU sweep and its extra α (phrc8_gpu_run.sh), if kept
+    big = _force_driven_w(
+        [gpu / "sweep_kappa_alpha.json", gpu / "tuned" / "sweep_kappa_alpha.json"], PAPER_KMAX
+    )
+    if big is not None:
+        ax.plot(big[0], big[1], "s:", color="gray", label=f"GPU sweep, κ_max {PAPER_KMAX:g}, {big[2]} scenes")
     for r in checks:
         a = np.array([r["alpha"] * 0.7, r["alpha"] * 1.3])
         ax.plot(a, r["w"] + r["grad"] * (a - r["alpha"]), "r-", lw=2)
