@@ -217,6 +217,15 @@ class Stages:
         return path
 
 
+def force_driven(rows: list[dict], kappa_max: float | None = None) -> list[dict]:
+    """The sweep report's rows with κ from the force (no fixed κ), of ``kappa_max`` if given."""
+    return [
+        r
+        for r in rows
+        if r["kappa_fixed"] is None and (kappa_max is None or abs(r["kappa_max"] - kappa_max) < 1e-9)
+    ]
+
+
 def grid_best(out: Path, kappa_max: float | None = None) -> tuple[float, float] | None:
     """(α, κ_max) of the sweep's lowest-W eligible force-driven setting (no more collisions, no fewer
     successes than the paper's; the fixed-κ variants are no candidates: the tuning moves α of the force-driven
@@ -225,13 +234,7 @@ def grid_best(out: Path, kappa_max: float | None = None) -> tuple[float, float] 
     if not p.exists():
         return None
     rep = json.loads(p.read_text())
-    ok = [
-        r
-        for r in rep["settings"]
-        if r["setting"] in rep["best"]["eligible"]
-        and r["kappa_fixed"] is None
-        and (kappa_max is None or abs(r["kappa_max"] - kappa_max) < 1e-9)
-    ]
+    ok = [r for r in force_driven(rep["settings"], kappa_max) if r["setting"] in rep["best"]["eligible"]]
     if not ok:
         return None
     row = min(ok, key=lambda r: r["w"]["mean"])
@@ -378,11 +381,9 @@ def _force_driven_w(paths: list[Path], kappa_max: float) -> tuple[list[float], l
     pts, n = {}, 0
     for p in paths:
         if p.exists():
-            rep = json.loads(p.read_text())
-            for r in rep["settings"]:
-                if r["kappa_fixed"] is None and abs(r["kappa_max"] - kappa_max) < 1e-9:
-                    pts[r["alpha"]] = r["w"]["mean"]
-                    n = r["w"].get("n", n)
+            for r in force_driven(json.loads(p.read_text())["settings"], kappa_max):
+                pts[r["alpha"]] = r["w"]["mean"]
+                n = r["w"].get("n", n)
     if not pts:
         return None
     al = sorted(pts)
@@ -400,7 +401,7 @@ def plot(checks, tune_hist, sweep_json: Path, path: Path) -> Path:
     fig, axes = plt.subplots(1, 2 + len(checks), figsize=(5 * (2 + len(checks)), 4))
     ax = axes[0]
     if sweep_json.exists():
-        rows = [r for r in json.loads(sweep_json.read_text())["settings"] if r["kappa_fixed"] is None]
+        rows = force_driven(json.loads(sweep_json.read_text())["settings"])
         for km in sorted({r["kappa_max"] for r in rows}):
             rr = sorted((r for r in rows if r["kappa_max"] == km), key=lambda r: r["alpha"])
             ax.plot(
