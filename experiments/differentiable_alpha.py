@@ -21,7 +21,7 @@ Writes ``<out>/differentiable_alpha.md|json`` and ``<out>/differentiable_alpha.p
     python experiments/differentiable_alpha.py --stages tune --n 16 --seed 3000 --out results/diffalpha_n16  # more scenes
 
 On a GPU (H100) the first check call over 16 scenes (its compile, the gradient and the 208-episode stencil)
-had not finished after 7.5 minutes, more than a device chunk may take; the CPU is where this runs for now.
+had not finished after 483 s, more than a device chunk may take; the CPU is where this runs for now.
 """
 
 from __future__ import annotations

@@ -23,7 +23,8 @@ pack() { tar czf "$OUT/gpu.tgz.tmp" -C "$RES" . && mv "$OUT/gpu.tgz.tmp" "$OUT/g
 stage() {  # stage NAME CMD...: run under timeout (what is left), log into $RES/NAME.log, then pack
   local name=$1; shift
   local l; l=$(left)
-  if [ "$l" -lt 60 ]; then echo "skip $name: $l s left" | tee -a "$RES/$name.log"; return; fi
+  # the deadline below is what is left less 90 s for the chunk in flight
+  if [ "$l" -lt 120 ]; then echo "skip $name: $l s left" | tee -a "$RES/$name.log"; return; fi
   echo "== $name ($l s left)" | tee -a "$RES/$name.log"
   local t=$(date +%s)
   timeout "$l" "$@" --cache /tmp/jaxcache --deadline-s $(( l - 90 )) 2>&1 | grep -v "import warp" | tee -a "$RES/$name.log"
@@ -39,7 +40,7 @@ for s in $STAGES; do
              --out "$RES" ;;
     tuned) stage tuned python3 experiments/sweep_kappa_alpha.py --alphas ${EVAL_ALPHAS:?} --kappa-max 0.999 --fixed \
              --n "${N_SWEEP:-1024}" --chunk "${N_SWEEP:-1024}" --backend mjx --out "$RES/tuned" ;;
-    # the differentiable-α check: its first call over 16 scenes had not finished after 7.5 min on an H100
+    # the differentiable-α check: its first call over 16 scenes had not finished after 483 s on an H100
     alpha) stage alpha python3 experiments/differentiable_alpha.py --n "${N_ALPHA:-16}" --alphas ${ALPHAS:-0.3} \
              --stages check --backend mjx --out "$RES" ;;
     *) echo "unknown stage $s" ;;
