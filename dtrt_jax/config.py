@@ -352,6 +352,10 @@ class DCGTConfig(Checked):
     kappa_fixed: float | None = None
     """κ held at this value in [½, 1) instead of κ(‖f_h‖) (a fixed-role variant for ablations and sweeps;
     None: the paper's force-driven κ)"""
+    velocity_fade: float = 1.0
+    """p of the velocity tracking's fade with the human's authority, (2(1 − κ))^p K_v (1: linear, the
+    online estimator's law so far; larger p keeps it while the robot leads, κ ≈ ½, and lets it vanish once
+    the human guides)"""
     uncertainty_gain: float = 0.0
     """β of the uncertainty-aware role weight (`control.dcgt.uncertainty_role_weights`; not in the paper,
     0 = its law): the robot's authority σ(−α‖f_h‖) scaled by (σ_h²/σ_r²)^β, capped at ½, from the branches'
@@ -363,6 +367,7 @@ class DCGTConfig(Checked):
     def check(self) -> None:
         require(self, ">=1", "dof")
         require(self, ">=0", "uncertainty_gain")
+        require(self, ">0", "velocity_fade")
         require(self, ">0", "spread_floor")
         for name in ("q_hh", "q_hr", "q_rh", "q_rr"):
             if len(getattr(self, name)) != 2 * self.dof:

@@ -72,6 +72,8 @@ class Variant:
     world: str = "published"
     measured_state: bool = False
     """the admittance step from the measured arm state each tick (`forecast_dcgt.make_pipeline`)"""
+    velocity_fade: float = 1.0
+    """p of K_v's fade, (2(1 − κ))^p K_v (`config.DCGTConfig.velocity_fade`)"""
 
 
 VARIANTS = (
@@ -113,7 +115,7 @@ VARIANTS = (
     ),
 )
 BY_NAME = {v.name: v for v in VARIANTS}
-LATER_FIELDS = {"measured_state": False}
+LATER_FIELDS = {"measured_state": False, "velocity_fade": 1.0}
 """Variant fields (with their defaults) added after rows had been run"""
 UNCERTAINTY_BETA = 0.5
 """β of the uncertainty-aware row: the robot's authority scales with σ_h/σ_r (a choice, not tuned)"""
@@ -157,7 +159,9 @@ class Config:
 
 
 def dcgt_config(v: Variant) -> C.DCGTConfig:
-    base = dataclasses.replace(C.RuntimeConfig().dcgt, velocity_gain=v.velocity_gain)
+    base = dataclasses.replace(
+        C.RuntimeConfig().dcgt, velocity_gain=v.velocity_gain, velocity_fade=v.velocity_fade
+    )
     if v.kappa == "half":
         return dataclasses.replace(base, kappa_fixed=0.5)
     if v.kappa == "follower":
@@ -205,6 +209,7 @@ def build(v: Variant, cfg: Config, dt: float):
         lookahead=v.lookahead,
         solver=dc.solver,
         uncertainty=v.kappa == "uncertainty",
+        measured_state=v.measured_state,
     )
     options = episode.EpisodeOptions(oracle_horizon=ORACLE_HORIZON if v.human == "oracle" else 0)
     params = F.ForecastParams(p_r, p_h, DCGTParams.from_config(dc))
@@ -292,7 +297,10 @@ def run_row(v: Variant, cfg: Config, deadline: resumable.Deadline, log=print) ->
     for k in LATER_FIELDS:  # fields added after the first rows ran enter the fingerprint only when set
         if variant[k] == LATER_FIELDS[k]:
             del variant[k]
-    spec = {"variant": variant, "dcgt": dcgt_config(v), "beta": UNCERTAINTY_BETA,
+    dcgt = dataclasses.asdict(dcgt_config(v))
+    if dcgt["velocity_fade"] == LATER_FIELDS["velocity_fade"]:
+        del dcgt["velocity_fade"]
+    spec = {"variant": variant, "dcgt": dcgt, "beta": UNCERTAINTY_BETA,
             "spread_samples": SPREAD_SAMPLES, "oracle_horizon": ORACLE_HORIZON}  # fmt: skip
     fp = resumable.fingerprint({"spec": spec, "sim": sim_cfg, "n": cfg.n, "chunk": cfg.chunk}, files)
     keys = E.scene_keys(cfg.seed, cfg.n)

@@ -160,6 +160,23 @@ def test_velocity_tracking_fades_as_the_human_takes_the_lead():
         DCGTConfig(velocity_gain=-1.0)
 
 
+@pytest.mark.parametrize("fade", [0.5, 2.0, 4.0])
+def test_velocity_tracking_fade_exponent(x64, fade):
+    """(2(1 − κ))^p K_v against the closed form at several forces; K_v itself at κ = ½ whatever p."""
+    params = DCGTParams.from_config(DCGTConfig(velocity_gain=1000.0, velocity_fade=fade), jnp.float64)
+    f = np.zeros((3, 3))
+    f[:, 0] = [0.0, 5.0, 15.0]
+    kappa, omk = dcgt.params_role_weights(params, f)
+    K_r = dcgt.feedback_gains(params, kappa, omk).K_r
+    extra = np.asarray(dcgt.tracking_gains(params, omk, K_r) - K_r)
+    linear = 2.0 * np.asarray(omk, np.float64)
+    for i in range(3):
+        np.testing.assert_allclose(extra[i, :, 3:], linear[i] ** fade * 1000.0 * np.eye(3), rtol=1e-9)
+    assert extra[0, 0, 3] == pytest.approx(1000.0)
+    with pytest.raises(ValueError, match="velocity_fade"):
+        DCGTConfig(velocity_fade=0.0)
+
+
 @pytest.mark.parametrize("tau", [0, 1, 2, 5, 11, 12, 20])
 def test_forecast_reference_is_exact_on_quadratics_and_starts_at_the_anchor(tau):
     """A trajectory quadratic in time gives its exact position, velocity and acceleration at every τ the

@@ -56,7 +56,8 @@ class DCGTParams(NamedTuple):
     stored on its own so that neither κ nor 1 − κ is ever a difference of nearly equal numbers;
     norm_eps: () N; velocity_gain: () K_v, N s/m (`tracking_gains`; 0 = the paper's law); fixed_weight,
     fixed_gap: () the fixed-role blend of `params_role_weights` (0 and ½: κ from the force, the paper);
-    uncertainty_gain: () β, spread_floor: () m² of `uncertainty_role_weights` (β = 0: the paper's κ).
+    uncertainty_gain: () β, spread_floor: () m² of `uncertainty_role_weights` (β = 0: the paper's κ);
+    velocity_fade: () p of the velocity tracking's fade (`tracking_gains`).
     """
 
     mass: jax.Array
@@ -76,6 +77,7 @@ class DCGTParams(NamedTuple):
     fixed_gap: jax.Array = 0.5
     uncertainty_gain: jax.Array = 0.0
     spread_floor: jax.Array = 1e-8
+    velocity_fade: jax.Array = 1.0
 
     @property
     def dof(self) -> int:
@@ -109,6 +111,7 @@ class DCGTParams(NamedTuple):
             ),  # in float64, then rounded
             uncertainty_gain=arr(cfg.uncertainty_gain),
             spread_floor=arr(cfg.spread_floor),
+            velocity_fade=arr(cfg.velocity_fade),
         )
 
     def astype(self, dtype) -> DCGTParams:
@@ -364,10 +367,14 @@ def robot_force(params: DCGTParams, K_r: jax.Array, y: jax.Array, xd_ref: jax.Ar
 
 
 def tracking_gains(params: DCGTParams, one_minus_kappa: jax.Array, K_r: jax.Array) -> jax.Array:
-    """K_r + [0, 2(1 − κ) K_v I]: (..., dof, 2dof), the game's robot gains plus velocity tracking that
-    fades as the human takes the lead (2(1 − κ) = 1 at κ = ½). K_v = ``params.velocity_gain`` (N s/m)."""
+    """K_r + [0, (2(1 − κ))^p K_v I]: (..., dof, 2dof), the game's robot gains plus velocity tracking that
+    fades as the human takes the lead (2(1 − κ) = 1 at κ = ½). K_v = ``params.velocity_gain`` (N s/m),
+    p = ``params.velocity_fade`` (p = 1: the linear fade, evaluated without a power so that it is exact)."""
     dof = params.dof
-    kv = 2.0 * jnp.asarray(one_minus_kappa)[..., None, None] * params.velocity_gain
+    base = 2.0 * jnp.asarray(one_minus_kappa)[..., None, None]
+    p = jnp.asarray(params.velocity_fade, base.dtype)
+    fade = jnp.where(p == 1.0, base, jnp.power(base, p))
+    kv = fade * params.velocity_gain
     eye = jnp.eye(dof, dtype=K_r.dtype)
     return K_r + kv * jnp.concatenate([jnp.zeros_like(eye), eye], axis=-1)
 
