@@ -3,8 +3,12 @@
     python experiments/bench_predict.py [--models dtrt rt lstm_fc traj_transformer] [--checkpoint-dir DIR]
     python experiments/bench_predict.py --models dtrt rt --calls 1000 --results /tmp/out     # GPU
 
-Training throughput uses each model's published optimiser; for rt the table is followed by the comparison
-with RT's PyTorch code (the issue's measurement on the 2-core CPU).
+    python experiments/bench_predict.py --models rt --anchor-python /path/to/torch-venv/bin/python
+
+Training throughput uses each model's published optimiser. With ``--anchor-python`` (an interpreter with
+torch, numpy and scikit-learn; torch is not a project dependency) RT's released PyTorch code is timed in the
+same run on the same device by ``--anchor-script`` (``../shared/anchors/rt_bench_torch.py``), and the
+port/official ratios are printed and stored (``"rt_vs_official"``).
 
 For each model: one most-likely prediction at batch 1 (jit-compiled, after warm-up; p50/p99 over many
 calls, the result fetched to the host each time, as a control loop would), the same through the
@@ -24,6 +28,8 @@ import dataclasses
 import json
 import os
 import platform
+import subprocess
+import tempfile
 import time
 from pathlib import Path
 
@@ -55,24 +61,42 @@ class Config:
     """timed calls per latency measurement"""
     train_steps: int = 200
     """timed training steps per model (whole calls of 50 steps, at least one)"""
+    anchor_python: str | None = None
+    """interpreter with torch to time RT's released code in the same run (None: no comparison)"""
+    anchor_script: Path = Path("../shared/anchors/rt_bench_torch.py")
+    """the anchor timing script (it runs the released code beside it unmodified)"""
 
     def __post_init__(self) -> None:
         for m in self.models:
             if m not in registry.MODELS:
                 raise ValueError(f"models: unknown model {m!r}; known: {list(registry.MODELS)}")
+        if self.anchor_python is not None and not self.anchor_script.is_file():
+            raise FileNotFoundError(f"anchor_script: {self.anchor_script} does not exist")
         if self.calls < 1 or self.train_steps < 1:
             raise ValueError(
                 f"calls and train_steps must be >= 1, got calls={self.calls}, train_steps={self.train_steps}"
             )
 
 
-RT_PYTORCH_CPU = {
-    "measured": "RT's released PyTorch code, torch 2.13 CPU, 2 threads, 2-core CPU; numbers from issue 5",
-    "train_samples_per_s": (550, 620),
-    "ml_b1_ms": 4.1,
-    "best_of_20_b1_ms": 6.8,
-}
-"""The reference the RT port is compared with (the issue's measurement, not re-measured here)."""
+def run_anchor(python: str, script: Path, device: str) -> dict:
+    """Time RT's released PyTorch code with ``script`` under ``python`` (a subprocess: torch stays out of
+    this process) on ``device`` ("cpu" or "cuda"); returns its JSON report."""
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "anchor.json"
+        env = {**os.environ, "RT_DEVICE": device}
+        subprocess.run([python, str(script.resolve()), str(out)], check=True, env=env)
+        return json.loads(out.read_text())
+
+
+def rt_vs_official(port: dict, official: dict) -> dict:
+    """Port/official ratios from one ``bench_model("rt")`` report and one anchor report (> 1: port better):
+    training samples/s at batch 256, batch-1 most-likely latency (official/port), batch-4096 throughput."""
+    return {
+        "train_samples_per_s": port["train_b256"]["samples_per_s"] / official["train_b256"]["samples_per_s_median"],
+        "ml_b1_latency": official["ml_b1"]["p50_ms"] / port["most_likely_b1"]["p50_ms"],
+        "best_of_20_b1_latency": official["bo20_b1"]["p50_ms"] / port["best_of_20_b1"]["p50_ms"],
+        "ml_b4096_throughput": port["most_likely_b4096"]["windows_per_s"] / official["ml_b4096"]["pred_per_s"],
+    }
 
 
 def _latency(fn, calls: int, warmup: int = 20) -> dict:
@@ -174,8 +198,10 @@ def run(a: Config) -> dict:
     }
     for name in a.models:
         report["models"][name] = bench_model(name, a)
-    if "rt" in report["models"]:
-        report["rt_pytorch_reference"] = RT_PYTORCH_CPU
+    if "rt" in report["models"] and a.anchor_python is not None:
+        report["load_avg_before_anchor"] = os.getloadavg()
+        report["rt_official"] = run_anchor(a.anchor_python, a.anchor_script, "cpu" if backend == "cpu" else "cuda")
+        report["rt_vs_official"] = rt_vs_official(report["models"]["rt"], report["rt_official"])
     a.results.mkdir(parents=True, exist_ok=True)
     path = a.results / f"bench_predict_{backend}{'_' + a.tag if a.tag else ''}.json"
     write_text(path, json.dumps(report, indent=2))
@@ -194,16 +220,12 @@ def run(a: Config) -> dict:
             f"{r['most_likely_b4096']['windows_per_s']:15.0f} {r['train_b256']['steps_per_s']:11.1f} "
             f"{r['train_b256']['samples_per_s']:10.0f}"
         )
-    if "rt" in report["models"]:
-        r = report["models"]["rt"]
-        ref = RT_PYTORCH_CPU
+    if "rt_vs_official" in report:
+        r, o = report["rt_vs_official"], report["rt_official"]
         print(
-            f"rt vs its PyTorch code ({ref['measured']}): training {r['train_b256']['samples_per_s']:.0f} vs "
-            f"{ref['train_samples_per_s'][0]}-{ref['train_samples_per_s'][1]} samples/s "
-            f"({r['train_b256']['samples_per_s'] / np.mean(ref['train_samples_per_s']):.2f}x, target >= 5x); "
-            f"ML b1 {r['most_likely_b1']['p50_ms']:.3f} vs {ref['ml_b1_ms']} ms "
-            f"({ref['ml_b1_ms'] / r['most_likely_b1']['p50_ms']:.1f}x lower, target >= 10x); best-of-20 b1 "
-            f"{r['best_of_20_b1']['p50_ms']:.3f} vs {ref['best_of_20_b1_ms']} ms"
+            f"rt port / RT's released code (same run, {o['device']}, torch {o['torch']}): training samples/s "
+            f"{r['train_samples_per_s']:.2f}x, batch-1 most likely {r['ml_b1_latency']:.1f}x lower latency, "
+            f"best-of-20 {r['best_of_20_b1_latency']:.1f}x, batch-4096 throughput {r['ml_b4096_throughput']:.1f}x"
         )
     print(f"wrote {path}")
     return report

@@ -14,7 +14,8 @@ one thing against the DTRT row (the shipped branches, lookahead 0, K_v 1000 N s/
 - the lookahead τ at which the forecasts are read (0 / 40 / 80 / 120 ms);
 - the role weight: κ(‖f_h‖) | fixed ½ | ≈ 1 (κ fixed 0.999: the robot a pure follower) | uncertainty-aware
   (`control.dcgt.uncertainty_role_weights`, β ½, the branches' spread from 8 samples each);
-- velocity tracking K_v: 1000 (DTRT's) | 0 (the paper's law);
+- velocity tracking K_v: 1000 (DTRT's) | 0 (the paper's law); its fade with κ, (2(1 − κ))^p K_v, p = 1 (DTRT's)
+  | 2 | 4 | 8 (kept while the robot leads, gone sooner once the human guides);
 - the world: the published human and sensing (default) | the earlier ideal one;
 - the admittance's state: the reference model's own commanded point (default) | the measured arm each tick.
 
@@ -113,6 +114,10 @@ VARIANTS = (
         human="cv",
         measured_state=True,
     ),
+    Variant("fade2", "DTRT, K_v fade (2(1 − κ))²", velocity_fade=2.0),
+    Variant("fade4", "DTRT, K_v fade (2(1 − κ))⁴", velocity_fade=4.0),
+    Variant("fade8", "DTRT, K_v fade (2(1 − κ))⁸", velocity_fade=8.0),
+    Variant("oracle_fade4", "oracle, K_v fade (2(1 − κ))⁴", human="oracle", robot="nominal", velocity_fade=4.0),
 )
 BY_NAME = {v.name: v for v in VARIANTS}
 LATER_FIELDS = {"measured_state": False, "velocity_fade": 1.0}

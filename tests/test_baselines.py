@@ -218,6 +218,65 @@ def test_rt_most_likely_is_the_argmax_class_mean(models, ds):
     assert np.std(np.asarray(s), axis=1).mean() > 0
 
 
+def _np_rt_decode(p, x, state, classes, noise, K):
+    """Reference decoder in float64 numpy, written from RT's equations with the one-hot z concatenated:
+    h_0 = Linear([z, x]), GRU input [z, x, a_{t-1}], a_0 = Linear(X_last), a_t = μ_t + L_t ε_t."""
+    f = lambda a: np.asarray(a, np.float64)  # noqa: E731
+    sig = lambda v: 1.0 / (1.0 + np.exp(-v))  # noqa: E731
+    g = p["gru"]
+    w_ih, w_hh, b_ih, b_hh = f(g["w_ih"]), f(g["w_hh"]), f(g["b_ih"]), f(g["b_hh"])
+    lin = lambda name, v: v @ f(p[name]["kernel"]) + f(p[name]["bias"])  # noqa: E731
+    B, R = classes.shape
+    H = w_hh.shape[0]
+    out = np.zeros(noise.shape if noise is not None else (B, R, 12, 3))
+    for b in range(B):
+        for r in range(R):
+            zx = np.concatenate([np.eye(K)[classes[b, r]], f(x[b])])
+            h = lin("decoder_h0", zx)
+            a = lin("initial_action", f(state[b]))
+            for t in range(out.shape[2]):
+                gi = np.concatenate([zx, a]) @ w_ih + b_ih
+                gh = h @ w_hh + b_hh
+                rr, u = sig(gi[:H] + gh[:H]), sig(gi[H : 2 * H] + gh[H : 2 * H])
+                n = np.tanh(gi[2 * H :] + rr * gh[2 * H :])
+                h = (1 - u) * n + u * h
+                mu = lin("gauss_mu", h)
+                if noise is None:
+                    a = mu
+                else:
+                    L = np.asarray(
+                        rt.cholesky_factor(jnp.asarray(lin("gauss_log_sigma", h)), jnp.tanh(lin("gauss_corr", h)))
+                        .matrix(),
+                        np.float64,
+                    )
+                    a = mu + L @ noise[b, r, t]
+                out[b, r, t] = a
+    return out
+
+
+def test_rt_decoder_matches_a_one_hot_reference(models):
+    """The decoder's shared [z, x] projection (a row gather for z, x projected once per window) gives the
+    actions of the plain one-hot concatenation, for the class enumeration and for given classes."""
+    fns, params, w = models["rt"]
+    cfg = TINY["rt"]
+    module = rt.RobotTrajectron(cfg, 12)
+    x_st = rt._state(w.history(), cfg)[:3]
+    x = module.apply(params, x_st, method=rt.RobotTrajectron.encode_history)
+    state = x_st[:, -1]
+    K = cfg.n_classes
+    enum = np.broadcast_to(np.arange(K), (3, K))
+    _, _, a_enum = module.apply(params, x, state, None, method=rt.RobotTrajectron.decode)
+    ref = _np_rt_decode(params["params"], x, state, enum, None, K)
+    np.testing.assert_allclose(np.asarray(a_enum), ref, rtol=1e-4, atol=1e-5)
+    classes = np.array([[2, 0], [3, 3], [1, 2]])
+    noise = np.random.default_rng(3).normal(size=(3, 2, 12, 3))
+    _, _, a = module.apply(
+        params, x, state, jnp.asarray(noise, jnp.float32), jnp.asarray(classes), method=rt.RobotTrajectron.decode
+    )
+    ref = _np_rt_decode(params["params"], x, state, classes, noise, K)
+    np.testing.assert_allclose(np.asarray(a), ref, rtol=1e-4, atol=1e-4)
+
+
 def test_ml_and_best_of_n_definitions_hand_built():
     """ML error, best-of-N (min ADE and min FDE taken independently) and an extra candidate set, on windows
     whose errors are known by hand; the batch padding of prediction_errors must not count twice."""

@@ -366,15 +366,20 @@ def robot_force(params: DCGTParams, K_r: jax.Array, y: jax.Array, xd_ref: jax.Ar
     return fb + ff
 
 
-def tracking_gains(params: DCGTParams, one_minus_kappa: jax.Array, K_r: jax.Array) -> jax.Array:
-    """K_r + [0, (2(1 − κ))^p K_v I]: (..., dof, 2dof), the game's robot gains plus velocity tracking that
-    fades as the human takes the lead (2(1 − κ) = 1 at κ = ½). K_v = ``params.velocity_gain`` (N s/m),
-    p = ``params.velocity_fade`` (p = 1: the linear fade, evaluated without a power so that it is exact)."""
-    dof = params.dof
-    base = 2.0 * jnp.asarray(one_minus_kappa)[..., None, None]
+def velocity_tracking_gain(params: DCGTParams, one_minus_kappa: jax.Array) -> jax.Array:
+    """(2(1 − κ))^p K_v: (...) N s/m, the velocity tracking gain that fades as the human takes the lead
+    (2(1 − κ) = 1 at κ = ½). K_v = ``params.velocity_gain``, p = ``params.velocity_fade`` (p = 1: the
+    linear fade, evaluated without a power so that it is exact)."""
+    base = 2.0 * jnp.asarray(one_minus_kappa)
     p = jnp.asarray(params.velocity_fade, base.dtype)
-    fade = jnp.where(p == 1.0, base, jnp.power(base, p))
-    kv = fade * params.velocity_gain
+    return jnp.where(p == 1.0, base, jnp.power(base, p)) * params.velocity_gain
+
+
+def tracking_gains(params: DCGTParams, one_minus_kappa: jax.Array, K_r: jax.Array) -> jax.Array:
+    """K_r + [0, k_v I]: (..., dof, 2dof), the game's robot gains plus velocity tracking with k_v =
+    `velocity_tracking_gain` (N s/m)."""
+    dof = params.dof
+    kv = velocity_tracking_gain(params, one_minus_kappa)[..., None, None]
     eye = jnp.eye(dof, dtype=K_r.dtype)
     return K_r + kv * jnp.concatenate([jnp.zeros_like(eye), eye], axis=-1)
 

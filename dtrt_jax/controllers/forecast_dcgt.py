@@ -38,7 +38,7 @@ import jax
 import jax.numpy as jnp
 
 from dtrt_jax import config as C
-from dtrt_jax.control import admittance, impedance, riccati
+from dtrt_jax.control import admittance, dcgt, impedance, riccati
 from dtrt_jax.control.dcgt import DCGTParams, RefPoint
 from dtrt_jax.data import windows
 from dtrt_jax.sim.interface import Command, Controller, Observation, Task
@@ -164,7 +164,7 @@ class StepOutput(NamedTuple):
     """Ŷ_r, Ŷ_h (F, 3) m; κ (); 1 − κ (); Y_ref (6,) = [x_ref, ẋ_ref] m, m/s; f_r (3,) N; x_cmd, xd_cmd (3,)
     the reference model's state at t + Δt (what the inner robot controller tracks); predicted () bool (the
     forecasts were made at this tick); f_r's three parts (3,) N, f_r = feedback + velocity + feedforward:
-    the game's feedback −K_r,game Y (the paper's u_r, eq. 10), the velocity tracking −2(1 − κ) K_v (ẋ −
+    the game's feedback −K_r,game Y (the paper's u_r, eq. 10), the velocity tracking −(2(1 − κ))^p K_v (ẋ −
     ẋ_ref) and the feed-forward M ẍ_ref + D ẋ_ref (DESIGN §6)."""
 
     y_r: jax.Array
@@ -319,7 +319,7 @@ def make_pipeline(
         )  # fmt: skip
         dc = params.dcgt
         ff = dc.mass @ info.xdd_ref + dc.damping @ info.xd_ref
-        vel = -2.0 * info.one_minus_kappa * dc.velocity_gain * (start.xd - info.xd_ref)
+        vel = -dcgt.velocity_tracking_gain(dc, info.one_minus_kappa) * (start.xd - info.xd_ref)
         out = StepOutput(
             y_r=y_r,
             y_h=y_h,

@@ -202,20 +202,28 @@ class RobotTrajectron(nn.Module):
     def posterior_logits(self, x: jax.Array, y_e: jax.Array) -> jax.Array:
         return _zero_mean(self.posterior_out(jnp.concatenate([x, y_e], axis=-1)))
 
-    def decode(self, z: jax.Array, x: jax.Array, state: jax.Array, noise: jax.Array | None):
+    def decode(self, x: jax.Array, state: jax.Array, noise: jax.Array | None, classes: jax.Array | None = None):
         """Roll the GRU over the horizon for every latent row.
 
-        z: (B, R, K) one-hot classes (R rows per window); x: (B, history_dim); state: (B, 9);
-        noise: (B, R, T_fut, 3) standard normal draws (the fed-back action is μ + L ε), or None (means).
+        x: (B, history_dim); state: (B, 9); classes: (B, R) int class of each row, or None for the
+        enumeration of all K classes (R = K, row k is class k); noise: (B, R, T_fut, 3) standard normal draws
+        (the fed-back action is μ + L ε), or None (means).
         Returns μ (B, R, T, 3), L (:class:`Cholesky`, entries (B, R, T); None without noise: the means
         need no covariance) and the actions a (B, R, T, 3), all in scaled velocity units.
         """
         K, Hx = self.cfg.n_classes, self.cfg.history_dim
-        B, R = z.shape[:2]
-        zx = jnp.concatenate([z, jnp.broadcast_to(x[:, None], (B, R, Hx))], axis=-1)
-        h0 = self.decoder_h0(zx)
-        # The [z, x] part of the GRU input is constant along the horizon: project it once.
-        gi_const = self.gru.input_gates(zx, slice(0, K + Hx))
+        B = x.shape[0]
+
+        def project_zx(w: jax.Array, b: jax.Array) -> jax.Array:
+            # [z, x] W + b for one-hot z: W's row of the class plus x's projection, which all R rows of a
+            # window share (computed once per window, not once per row); (B, R, n).
+            zw = w[:K][None] if classes is None else w[:K][classes]
+            return (x @ w[K : K + Hx] + b)[:, None] + zw
+
+        h0 = project_zx(self.decoder_h0.kernel, self.decoder_h0.bias)
+        # The [z, x] part of the GRU input is constant along the horizon: projected once.
+        gi_const = project_zx(self.gru.w_ih[: K + Hx], self.gru.b_ih)
+        R = h0.shape[1]
         w_a, w_hh, b_hh = self.gru.w_ih[K + Hx :], self.gru.w_hh, self.gru.b_hh
         heads = (self.gauss_mu, self.gauss_log_sigma, self.gauss_corr)
         w_out = jnp.concatenate([m.kernel for m in heads], axis=-1)  # one (H, 9) projection per step
@@ -224,7 +232,10 @@ class RobotTrajectron(nn.Module):
 
         def step(carry, eps):
             h, a = carry
-            h = gru_step(w_hh, b_hh, gi_const + a @ w_a, h)
+            # a W_a written out: a dot with 3 contracted entries, and its per-step weight gradient, are
+            # slow on CPU; three broadcast products fuse into the gate arithmetic.
+            gi = gi_const + a[..., 0:1] * w_a[0] + a[..., 1:2] * w_a[1] + a[..., 2:3] * w_a[2]
+            h = gru_step(w_hh, b_hh, gi, h)
             out = h @ w_out + b_out
             mu = out[..., :3]
             if eps is None:
@@ -242,11 +253,11 @@ class RobotTrajectron(nn.Module):
         mu, chol, acts = outs
         return time_second(mu), jax.tree.map(time_second, chol), time_second(acts)
 
-    def __call__(self, x_st, y_st, z, noise):
+    def __call__(self, x_st, y_st, noise):
         """Every part once (used by ``init``)."""
         x = self.encode_history(x_st)
         y_e = self.encode_future(x_st[:, -1], y_st)
-        return self.prior_logits(x), self.posterior_logits(x, y_e), self.decode(z, x, x_st[:, -1], noise)
+        return self.prior_logits(x), self.posterior_logits(x, y_e), self.decode(x, x_st[:, -1], noise)
 
 
 def _state(h: base.HistoryLike, cfg: C.RTConfig) -> jax.Array:
@@ -266,14 +277,12 @@ def make_model(cfg: C.RTConfig, stats: base.StatsLike, t_obs: int, t_fut: int, d
     module = RobotTrajectron(cfg, t_fut)
     K = cfg.n_classes
     to_metres = dt / cfg.position_scale
-    eye = jnp.eye(K, dtype=jnp.float32)
 
     def init(key, example):
         x_st = _state(example, cfg)
         B = x_st.shape[0]
         y = jnp.zeros((B, t_fut, 3), x_st.dtype)
-        z = jnp.broadcast_to(eye, (B, K, K))
-        return module.init(key, x_st, y, z, jnp.zeros((B, K, t_fut, 3), x_st.dtype))
+        return module.init(key, x_st, y, jnp.zeros((B, K, t_fut, 3), x_st.dtype))
 
     def loss(params, w, key, step):
         # One dropout key per apply: masks of separate applies must not share random bits.
@@ -298,10 +307,8 @@ def make_model(cfg: C.RTConfig, stats: base.StatsLike, t_obs: int, t_fut: int, d
         lp = jnp.clip(lp, -clip, clip)
         lq = jnp.clip(module.apply(params, x, y_e, method=RobotTrajectron.posterior_logits), -clip, clip)
         log_p, log_q = jax.nn.log_softmax(lp), jax.nn.log_softmax(lq)
-        B = x.shape[0]
-        z = jnp.broadcast_to(eye, (B, K, K))
-        noise = jax.random.normal(k_noise, (B, K, t_fut, 3), x.dtype)
-        mu, chol, acts = module.apply(params, z, x, state, noise, method=RobotTrajectron.decode)
+        noise = jax.random.normal(k_noise, (x.shape[0], K, t_fut, 3), x.dtype)
+        mu, chol, acts = module.apply(params, x, state, noise, method=RobotTrajectron.decode)
         comp = gaussian_log_prob(v[:, None], mu, chol)  # (B, K, T)
         log_mix = jax.nn.logsumexp(log_q[:, :, None] + comp, axis=1)  # (B, T)
         log_lik = jnp.minimum(log_mix, cfg.log_p_max).sum(axis=-1).mean()
@@ -334,23 +341,21 @@ def make_model(cfg: C.RTConfig, stats: base.StatsLike, t_obs: int, t_fut: int, d
         x = module.apply(params, x_st, method=RobotTrajectron.encode_history)
         return x, x_st[:, -1], module.apply(params, x, method=RobotTrajectron.prior_logits)
 
-    def rollout(params, z, x, state, noise):
-        _, _, acts = module.apply(params, z, x, state, noise, method=RobotTrajectron.decode)
+    def rollout(params, classes, x, state, noise):
+        _, _, acts = module.apply(params, x, state, noise, classes, method=RobotTrajectron.decode)
         return jnp.cumsum(acts, axis=-2) * to_metres
 
     def most_likely(params, h):
         x, state, logits = encode(params, h)
-        z = jax.nn.one_hot(jnp.argmax(logits, axis=-1), K, dtype=x.dtype)[:, None]
-        return rollout(params, z, x, state, None)[:, 0]
+        return rollout(params, jnp.argmax(logits, axis=-1)[:, None], x, state, None)[:, 0]
 
     def sample(params, h, key, n):
         k_z, k_y = jax.random.split(key)
         x, state, logits = encode(params, h)
         B = x.shape[0]
         cls = jax.random.categorical(k_z, logits[:, None, :], axis=-1, shape=(B, n))
-        z = jax.nn.one_hot(cls, K, dtype=x.dtype)
         noise = jax.random.normal(k_y, (B, n, t_fut, 3), x.dtype)
-        return rollout(params, z, x, state, noise)
+        return rollout(params, cls, x, state, noise)
 
     return base.ModelFns(init=init, loss=loss, most_likely=most_likely, sample=sample)
 
@@ -360,15 +365,12 @@ def make_class_means(cfg: C.RTConfig, stats: base.StatsLike, t_obs: int, t_fut: 
     back. The minimum ADE/FDE over these is what RT's released code reports as "best-of-20"."""
     del stats
     module = RobotTrajectron(cfg, t_fut)
-    K = cfg.n_classes
     to_metres = dt / cfg.position_scale
-    eye = jnp.eye(K, dtype=jnp.float32)
 
     def class_means(params, h):
         x_st = _state(h, cfg)
         x = module.apply(params, x_st, method=RobotTrajectron.encode_history)
-        z = jnp.broadcast_to(eye, (x.shape[0], K, K))
-        _, _, acts = module.apply(params, z, x, x_st[:, -1], None, method=RobotTrajectron.decode)
+        _, _, acts = module.apply(params, x, x_st[:, -1], None, method=RobotTrajectron.decode)
         return jnp.cumsum(acts, axis=-2) * to_metres
 
     return class_means
