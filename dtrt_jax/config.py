@@ -1018,13 +1018,33 @@ class RuntimeConfig(Checked):
     tick's own time, 0). The admittance step already carries the reference's local motion to t + dt, so 0
     is the neutral choice when the robot follows its own forecast; each extra tick makes the receding
     horizon run ahead of the forecast (the commanded speed grows by (lookahead + 2) / 2 per forecast)"""
-    dcgt: DCGTConfig = DCGTConfig(velocity_gain=1000.0)
+    dcgt: DCGTConfig = DCGTConfig(velocity_gain=1000.0, velocity_fade=4.0)
     """the paper's DCGT with velocity tracking K_v = 1000 N s/m when the robot leads
     (``DCGTConfig.velocity_gain``: the forecasts set the reference's velocity, and the paper's K_d,r alone
-    lets the commanded motion lag them)"""
+    lets the commanded motion lag them), faded as (2(1 − κ))⁴ K_v (``DCGTConfig.velocity_fade``: gone once
+    the human guides; picked by `experiments/phrc_ablation.py`'s declared rule). `runtime_preset` names the
+    paper's law ("paper", K_v 0) and the linear fade ("linear_fade")"""
 
     def check(self) -> None:
         require(self, ">=0", "lookahead")
+
+
+RUNTIME_PRESETS = ("shipped", "paper", "linear_fade")
+"""named online-estimator configurations of `runtime_preset`"""
+
+
+def runtime_preset(name: str, base: RuntimeConfig = RuntimeConfig()) -> RuntimeConfig:
+    """``base`` or a named variant of the online estimator: "shipped" (``base`` as it is); "paper" (the
+    paper's law: DCGT's game feedback alone, no velocity tracking, K_v = 0); "linear_fade" (K_v's linear fade
+    2(1 − κ) K_v, p = 1: the online estimator before the fade exponent, `DCGTConfig.velocity_fade`)."""
+    rep = dataclasses.replace
+    if name == "shipped":
+        return base
+    if name == "paper":
+        return rep(base, dcgt=rep(base.dcgt, velocity_gain=0.0, velocity_fade=1.0))
+    if name == "linear_fade":
+        return rep(base, dcgt=rep(base.dcgt, velocity_fade=1.0))
+    raise ValueError(f"unknown runtime preset {name!r}; known: {list(RUNTIME_PRESETS)}")
 
 
 @dataclasses.dataclass(frozen=True)

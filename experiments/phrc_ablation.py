@@ -117,9 +117,19 @@ VARIANTS = (
     Variant("fade2", "DTRT, K_v fade (2(1 − κ))²", velocity_fade=2.0),
     Variant("fade4", "DTRT, K_v fade (2(1 − κ))⁴", velocity_fade=4.0),
     Variant("fade8", "DTRT, K_v fade (2(1 − κ))⁸", velocity_fade=8.0),
-    Variant("oracle_fade4", "oracle, K_v fade (2(1 − κ))⁴", human="oracle", robot="nominal", velocity_fade=4.0),
+    Variant(
+        "oracle_fade4", "oracle, K_v fade (2(1 − κ))⁴", human="oracle", robot="nominal", velocity_fade=4.0
+    ),
+    Variant(
+        "measured_fade4",
+        "DTRT, measured arm state, K_v fade (2(1 − κ))⁴",
+        measured_state=True,
+        velocity_fade=4.0,
+    ),
 )
 BY_NAME = {v.name: v for v in VARIANTS}
+SHOWN_LABELS = {"dtrt": "DTRT, K_v fade linear (p = 1: the online estimator before this ablation)"}
+"""labels shown in the report where a row's own label (part of its fingerprint) is out of date"""
 LATER_FIELDS = {"measured_state": False, "velocity_fade": 1.0}
 """Variant fields (with their defaults) added after rows had been run"""
 UNCERTAINTY_BETA = 0.5
@@ -336,6 +346,90 @@ def aggregate(per: dict) -> dict:
     return out
 
 
+SELECTION = {"success_min": 99.0, "collided_max": 0.5}
+"""The rule that picks the shipped loop among the learned DTRT rows (both branches DTRT's, κ from the force,
+the published world), declared before the rows ran: the highest μ among rows with success ≥ 99% and collided
+≤ 0.5% of the scenes. Evaluated on this script's seed; the pick is then reported on scenes of another seed."""
+
+
+def select_row(rows: list[dict]) -> dict | None:
+    """The row `SELECTION` picks, or None where no row qualifies."""
+    ok = [
+        r for r in rows
+        if r["variant"]["human"] == "dtrt" and r["variant"]["robot"] == "dtrt" and r["variant"]["kappa"] == "force"
+        and r["variant"]["world"] == "published"
+        and r["aggregate"]["success"]["mean"] >= SELECTION["success_min"]
+        and r["aggregate"]["collided"]["mean"] <= SELECTION["collided_max"]
+    ]  # fmt: skip
+    return max(ok, key=lambda r: r["aggregate"]["mu_pct"]["mean"]) if ok else None
+
+
+def findings(rows: list[dict]) -> list[str]:
+    """The diagnosis, its numbers read from the rows it cites (lines left out where a row is missing)."""
+    by = {r["name"]: r["aggregate"] for r in rows}
+
+    def m(name: str, key: str) -> str:
+        return f"{by[name][key]['mean']:.1f}"
+
+    def has(*names: str) -> bool:
+        return all(n in by for n in names)
+
+    def core(name: str) -> str:
+        return (f"θ {m(name, 'theta_deg')}°, I_ASST {m(name, 'i_asst')} N, μ {m(name, 'mu_pct')}%, "
+                f"W {m(name, 'w')} J, success {m(name, 'success')}%")  # fmt: skip
+
+    L = ["## What the rows show", ""]
+    if has("oracle", "oracle_measured"):
+        L.append(
+            f"- **Prediction is not what limits the default loop; the admittance's state is.** With perfect "
+            f"intent (oracle) and the admittance integrated on its own commanded state (the default): "
+            f"{core('oracle')} — not θ < 90° nor μ > 50%. The same oracle with the admittance stepped from the "
+            f"measured arm each tick: {core('oracle_measured')}, past the paper's DTRT on every metric."
+        )
+    if has("dtrt", "measured", "cv_measured"):
+        L.append(
+            f"- **With learned forecasts the measured-state loop fails**: DTRT {core('measured')}, collided "
+            f"{m('measured', 'collided')}%; constant velocity {core('cv_measured')}. Only the oracle's forecast "
+            f"is accurate enough for that loop (not tested: why; the forecasts are re-anchored at the measured "
+            f"arm every 20 ms, so their errors reach the arm directly)."
+        )
+    if has("dtrt"):
+        a = by["dtrt"]
+        L.append(
+            f"- **f_r is mostly feed-forward** (DESIGN §6's M ẍ_ref + D ẋ_ref, along the path): RMS "
+            f"{a['rms_ff']['mean']:.1f} N against the game's feedback u_r {a['rms_fb']['mean']:.1f} N and K_v's "
+            f"{a['rms_kv']['mean']:.1f} N (DTRT row); u_r itself opposes the human (θ(u_r) "
+            f"{a['theta_deg_ur']['mean']:.0f}°), K_v pulls back along f_h ({a['along_kv']['mean']:.1f} N)."
+        )
+    if has("kv0", "fade4", "dtrt"):
+        L.append(
+            f"- **K_v trades assistance for success**: K_v 0 (the paper's law) {core('kv0')}; fading K_v as "
+            f"(2(1 − κ))⁴ keeps it while the robot leads: {core('fade4')} (linear fade: {core('dtrt')})."
+        )
+    if has("dtrt_la4", "dtrt_la8", "oracle_la4"):
+        L.append(
+            f"- **Anticipation hurts**: lookahead 40/80 ms θ {m('dtrt_la4', 'theta_deg')}/"
+            f"{m('dtrt_la8', 'theta_deg')}°, I_ASST {m('dtrt_la4', 'i_asst')}/{m('dtrt_la8', 'i_asst')} N (oracle at "
+            f"40 ms: θ {m('oracle_la4', 'theta_deg')}°): a reference ahead of the human's plan makes the "
+            f"spring-like human pull back."
+        )
+    if has("ideal_world", "dtrt"):
+        L.append(
+            f"- **The world's realism is not the cause**: ideal world θ {m('ideal_world', 'theta_deg')}°, μ "
+            f"{m('ideal_world', 'mu_pct')}% against the published world's {m('dtrt', 'theta_deg')}°, "
+            f"{m('dtrt', 'mu_pct')}%."
+        )
+    pick = select_row(rows)
+    L += [
+        "",
+        f"Selection (declared before the rows ran): among the learned DTRT rows, the highest μ with success ≥ "
+        f"{SELECTION['success_min']:g}% and collided ≤ {SELECTION['collided_max']:g}%: "
+        + (f"**{pick['label']}** ({core(pick['name'])})." if pick else "none qualifies."),
+        "",
+    ]
+    return L if len(L) > 5 else []
+
+
 def markdown(rows: list[dict], meta: dict) -> str:
     L = [
         "# pHRC ablation: one change per row, the same DCGT loop and scenes (simulation)",
@@ -358,7 +452,7 @@ def markdown(rows: list[dict], meta: dict) -> str:
     ]
     for r in rows:
         L.append(f"| {r['label']} | " + " | ".join(E.fmt(r["aggregate"][k]) for k, _ in PART_FIELDS) + " |")
-    L += ["", "Rows not run: " + (", ".join(meta["skipped"]) or "none") + ".", ""]
+    L += ["", *findings(rows), "Rows not run: " + (", ".join(meta["skipped"]) or "none") + ".", ""]
     return "\n".join(L)
 
 
@@ -409,7 +503,7 @@ def run(cfg: Config) -> dict:
         if per is None or per["index"].size < cfg.n:
             skipped.append(f"{name} (chunks missing)")
             continue
-        rows.append({"name": name, "label": v.label, "variant": dataclasses.asdict(v), "episodes": int(per["index"].size),
+        rows.append({"name": name, "label": SHOWN_LABELS.get(name, v.label), "variant": dataclasses.asdict(v), "episodes": int(per["index"].size),
                      "seconds": per["seconds"], "aggregate": aggregate(per)})  # fmt: skip
     backend = runner.resolve_backend(cfg.backend)
     meta = {

@@ -25,6 +25,7 @@ there, and refuses a chunk of another configuration. The first chunk of each met
     python experiments/phrc_metrics.py                                  # CPU: 16 episodes per method
     python experiments/phrc_metrics.py --n 1024 --chunk 256             # GPU
     python experiments/phrc_metrics.py --aggregate-only                 # tables + figure from the chunks
+    python experiments/phrc_metrics.py --methods dtrt --runtime paper --out results/paper_law   # K_v 0
 """
 
 from __future__ import annotations
@@ -66,6 +67,8 @@ class Config:
     dtrt_dir: tuple[Path, ...] = (Path("checkpoints/dtrt_phrc"),)
     """DTRT checkpoint directories (robot/, human/), one per training seed: the episodes of all are pooled
     in the DTRT row and each seed gets a row of its own"""
+    runtime: str = "shipped"
+    """DTRT's online-estimator configuration, a `config.runtime_preset` name ("paper": K_v 0, the paper's law)"""
     aggregate_only: bool = False
     """tables and figure from the chunks on disk, nothing run"""
     deadline_s: float | None = None
@@ -80,6 +83,7 @@ class Config:
             raise ValueError("dtrt_dir: give at least one DTRT checkpoint directory")
         for m in self.methods:
             M.check(m)
+        C.runtime_preset(self.runtime)  # a clear error for an unknown name
 
 
 # --------------------------------------------------------------------------------------------------------
@@ -100,7 +104,7 @@ def run_method(
 ) -> list[Path]:
     """Run (or resume) ``name``'s chunks; for DTRT, ``k`` picks the k-th ``dtrt_dir`` (training seed),
     whose chunks are named `seed_tag` (``dtrt`` for the first, ``dtrt_<k>`` after)."""
-    method = M.make_method(name, seed=cfg.seed, checkpoint=checkpoint_of(cfg, name, k))
+    method = make_method(name, cfg, k)
     tag = seed_tag(name, k)
     sim_cfg = M.sim_config(name, C.SimConfig(duration=cfg.duration, record_series=True))
     dt = 1.0 / sim_cfg.control_hz
@@ -124,6 +128,12 @@ def run_method(
         )  # fmt: skip
     except ValueError as e:
         raise SystemExit(f"{tag}: {e}") from None
+
+
+def make_method(name: str, cfg: Config, k: int = 0) -> M.Method:
+    """``name`` with its checkpoint (the k-th DTRT seed's for DTRT) and DTRT's runtime preset."""
+    rcfg = C.runtime_preset(cfg.runtime)
+    return M.make_method(name, seed=cfg.seed, checkpoint=checkpoint_of(cfg, name, k), runtime_cfg=rcfg)
 
 
 def seed_tag(name: str, k: int) -> str:
@@ -195,7 +205,7 @@ def run(cfg: Config) -> dict:
                 print(f"skipping {seed_tag(name, k)}: {why}")
                 continue
             if k == 0:
-                specs[name] = M.make_method(name, seed=cfg.seed, checkpoint=checkpoint_of(cfg, name)).spec
+                specs[name] = make_method(name, cfg).spec
             if not cfg.aggregate_only:
                 run_method(name, cfg, deadline=deadline, k=k)
     results = {}
@@ -219,6 +229,7 @@ def run(cfg: Config) -> dict:
         "machine": machine,
         "skipped": skipped,
         "dtrt_dirs": [str(d) for d in cfg.dtrt_dir],
+        "runtime": cfg.runtime,
         "specs": {n: specs[n] for n in results if n in specs},
         "config": {
             "sim": dataclasses.asdict(C.SimConfig(duration=cfg.duration)),

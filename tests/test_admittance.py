@@ -177,6 +177,24 @@ def test_velocity_tracking_fade_exponent(x64, fade):
         DCGTConfig(velocity_fade=0.0)
 
 
+def test_runtime_presets():
+    """ "paper" runs DCGT's game feedback alone (no velocity tracking); "linear_fade" fades K_v as 2(1 − κ);
+    an unknown name is refused with the known ones."""
+    from dtrt_jax import config as C
+
+    base = C.RuntimeConfig(dcgt=DCGTConfig(velocity_gain=1000.0, velocity_fade=3.0))
+    omk = jnp.asarray([0.5, 0.2, 0.01])
+    for name, want in [
+        ("shipped", (2 * omk) ** 3 * 1000),
+        ("paper", 0 * omk),
+        ("linear_fade", 2 * omk * 1000),
+    ]:
+        p = DCGTParams.from_config(C.runtime_preset(name, base).dcgt, jnp.float32)
+        np.testing.assert_allclose(dcgt.velocity_tracking_gain(p, omk), want, rtol=1e-6)
+    with pytest.raises(ValueError, match="paper"):
+        C.runtime_preset("papers")
+
+
 @pytest.mark.parametrize("tau", [0, 1, 2, 5, 11, 12, 20])
 def test_forecast_reference_is_exact_on_quadratics_and_starts_at_the_anchor(tau):
     """A trajectory quadratic in time gives its exact position, velocity and acceleration at every τ the
