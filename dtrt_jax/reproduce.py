@@ -43,6 +43,9 @@ class Stage:
     """skip the stage when all its outputs exist already (data that takes minutes and never changes)"""
 
 
+RELATIVE_ROBOT = "checkpoints/dtrt_phrc_relative/robot"
+FRESH = {"n": 1024, "chunk": 128, "seed": 9000, "backend": "cpu"}
+"""the final evaluation's scenes: a seed no tuning or selection saw"""
 PHRC_SEEDS = ("checkpoints/dtrt_phrc", "checkpoints/dtrt_phrc_seed0", "checkpoints/dtrt_phrc_seed2")
 """DTRT's three pHRC training seeds (the first, seed 1, chosen by closed-loop validation on scene seed 2000)"""
 
@@ -63,8 +66,8 @@ def _experiments():
         )
     if str(ROOT) not in sys.path:
         sys.path.insert(0, str(ROOT))
-    names = ("table1_traj100k", "table2_phrc", "phrc_metrics", "sweep_kappa_alpha", "differentiable_alpha",
-             "cotransport", "drawing")  # fmt: skip
+    names = ("table1_traj100k", "table2_phrc", "phrc_metrics", "phrc_ablation", "sweep_kappa_alpha",
+             "differentiable_alpha", "cotransport", "drawing")  # fmt: skip
     return {n: importlib.import_module(f"experiments.{n}") for n in names}
 
 
@@ -130,6 +133,32 @@ def stages(quick: bool) -> list[Stage]:
             target="experiments.phrc_metrics:run",
             needs=("checkpoints/dtrt_phrc",),
             what="θ, I_ASST, μ, W, collisions of every method in closed loop (16 scenes on the CPU; DTRT × 3 seeds)",
+        ),
+        Stage(
+            "phrc_ablation",
+            ex["phrc_ablation"].Config(backend="cpu", relative_robot=p(RELATIVE_ROBOT)),
+            ("results/phrc_ablation.md", "results/phrc_ablation.png"),
+            target="experiments.phrc_ablation:run",
+            needs=("checkpoints/dtrt_phrc", RELATIVE_ROBOT),
+            what="why DTRT trails in simulation: one change per row of the DCGT loop, 256 scenes each",
+        ),
+        Stage(
+            "phrc_fresh",
+            ex["phrc_metrics"].Config(**FRESH, out=p("results/phrc_fresh")),
+            ("results/phrc_fresh/phrc_metrics.md", "results/phrc_fresh/fig5_phrc.png"),
+            target="experiments.phrc_metrics:run",
+            needs=("checkpoints/dtrt_phrc",),
+            what=f"every method, the shipped DTRT loop, on {FRESH['n']} scenes of a seed no selection used",
+        ),
+        Stage(
+            "phrc_fresh_paper_law",
+            ex["phrc_metrics"].Config(
+                **FRESH, methods=("dtrt",), runtime="paper", out=p("results/phrc_fresh/paper_law")
+            ),
+            ("results/phrc_fresh/paper_law/phrc_metrics.md",),
+            target="experiments.phrc_metrics:run",
+            needs=("checkpoints/dtrt_phrc",),
+            what="DTRT with the paper's law (K_v 0) on the same fresh scenes",
         ),
         Stage(
             "sweep",
