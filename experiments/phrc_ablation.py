@@ -419,6 +419,9 @@ def findings(rows: list[dict]) -> list[str]:
             f"{m('ideal_world', 'mu_pct')}% against the published world's {m('dtrt', 'theta_deg')}°, "
             f"{m('dtrt', 'mu_pct')}%."
         )
+    learned = [r for r in rows if r["variant"]["human"] == "dtrt" and r["variant"]["robot"] == "dtrt"]
+    if not learned:
+        return [*L, ""] if len(L) > 2 else []
     pick = select_row(rows)
     L += [
         "",
