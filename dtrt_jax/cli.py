@@ -218,7 +218,9 @@ class ControlGains(C.Checked):
             riccati.raise_if_failed(info, "dtrt control gains")
         ax = {k: np.asarray(v) for k, v in dcgt.axis_gains(gains)._asdict().items()}
         if not all(np.all(np.isfinite(v)) for v in ax.values()):
-            raise ValueError("dtrt control gains: non-finite gains (check the DCGT parameters)")
+            raise ValueError(
+                f"dtrt control gains: non-finite gains for {_dcgt_given(self)} ({dtype.__name__})"
+            )
         same = all(np.allclose(v, v[:, :1], rtol=1e-6, atol=0) for v in ax.values())
         table = Table(
             title=f"DCGT gains {'(equal on every axis) ' if same else 'per axis '}"
@@ -275,8 +277,17 @@ class ControlStability(C.Checked):
         )
         dt = 1.0 / self.dcgt.control_hz
         n = A.shape[0]
+        if not (np.isfinite(A).all() and np.isfinite(np.asarray(gains.K_r)).all()):
+            raise ValueError(
+                f"dtrt control stability: {_dcgt_given(self)} overflow the reference model or gains"
+            )
         phi_cl, _ = admittance.closed_loop_transition(jnp.asarray(A) - jnp.asarray(b_r) @ gains.K_r, b_h, dt)
         big = scipy.linalg.expm(np.block([[A, b_r], [np.zeros((b_r.shape[1], n + b_r.shape[1]))]]) * dt)
+        if not (np.isfinite(np.asarray(phi_cl)).all() and np.isfinite(big).all()):
+            raise ValueError(
+                f"dtrt control stability: the {self.dcgt.control_hz:g} Hz tick overflows float64 for "
+                f"{_dcgt_given(self)}"
+            )
         table = Table(
             title=f"spectral radius of one {self.dcgt.control_hz:g} Hz tick", caption=_dcgt_caption(self.dcgt)
         )
@@ -297,6 +308,23 @@ def _check_forces(cmd) -> None:
     if not cmd.force:
         C.refuse(cmd, "force", "needs at least one magnitude, N")
     C.require(cmd, ">=0", "force")
+
+
+def _dcgt_given(cmd) -> str:
+    """The DCGT parameters a command was given away from their defaults, as flags (``--mass 1e-308
+    --damping 1e+308``): a result that overflows is caused by them together, not by one field."""
+    default = C.DCGTConfig()
+    given = []
+    for f in dataclasses.fields(cmd.dcgt):
+        v = getattr(cmd.dcgt, f.name)
+        if v != getattr(default, f.name):
+            shown = " ".join(f"{x:g}" for x in v) if isinstance(v, tuple) else f"{v:g}" if _is_num(v) else v
+            given.append(f"{_flag(cmd, ('dcgt',), f.name)} {shown}")
+    return "the DCGT parameters " + (" ".join(given) if given else "(the defaults)")
+
+
+def _is_num(v) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool)
 
 
 def _dcgt_caption(cfg: C.DCGTConfig) -> str:
@@ -438,14 +466,23 @@ class SimRender(C.Checked):
     height: int = 480
 
     def check(self) -> None:
+        from dtrt_jax.sim.render import MAX_SIDE
+
         C.require(self, ">=0", "episode")
         C.require(self, ">=1", "fps", "width", "height")
+        for name in ("width", "height"):
+            if getattr(self, name) > MAX_SIDE:
+                C.refuse(self, name, f"must be <= {MAX_SIDE} pixels, got {getattr(self, name)}")
 
     def run(self) -> None:
         from dtrt_jax.data import phrc
         from dtrt_jax.sim import render
 
         rec = phrc.load(self.file)
+        n = rec.n_episodes
+        if self.episode >= n:
+            s = "s" if n != 1 else ""
+            raise ValueError(f"--episode {self.episode}: {self.file} has {n} episode{s} (0..{n - 1})")
         try:
             paths = render.render_episode(rec, self.episode, self.out, self.fps, self.width, self.height)
         except render.RenderUnavailable as e:
@@ -589,6 +626,10 @@ class Evaluate(C.Checked):
             write_text(self.json, json.dumps(r, indent=2))
 
 
+PREDICT_MAX_SAMPLES = 10_000
+"""the most futures `dtrt predict --n` draws (~16 kB of device memory each for the shipped DTRT)"""
+
+
 @dataclasses.dataclass(frozen=True)
 class Predict(C.Checked):
     """Predict the future of one observed history (CSV with x,y,z columns, or NPZ with `positions`; a
@@ -605,6 +646,8 @@ class Predict(C.Checked):
 
     def check(self) -> None:
         C.require(self, ">=1", "n")
+        if self.n > PREDICT_MAX_SAMPLES:
+            C.refuse(self, "n", f"must be <= {PREDICT_MAX_SAMPLES} samples, got {self.n}")
 
     def run(self) -> None:
         import jax
@@ -907,7 +950,8 @@ Commands = Union[  # noqa: UP007 (tyro needs a runtime Union of Annotated types)
 # --------------------------------------------------------------------------------------------------------
 
 _PATHS: dict[type, dict] = {
-    # inputs: files read; checkpoints: directories read; files / dirs: outputs; runs: training directories
+    # inputs: files read; checkpoints: directories read; files / dirs: outputs; runs: training directories;
+    # run_folders: (directory, run names): folders of training directories
     DataImportTraj100k: {"inputs": ("file",), "files": ("out",)},
     DataGenerateTraj100k: {"files": ("out",)},
     DataStats: {"inputs": ("file",), "files": ("json",)},
@@ -924,8 +968,15 @@ _PATHS: dict[type, dict] = {
         "dirs": ("out", "ship"),
         "files": ("results",),
         "runs": lambda c: [c.out / r for r in c.runs],
+        "run_folders": lambda c: [(c.out, _phrc_runs())],
     },
 }
+
+
+def _phrc_runs() -> tuple[str, ...]:
+    from dtrt_jax.training.phrc import RUNS
+
+    return RUNS
 
 
 def _check_paths(cmd) -> None:
@@ -951,6 +1002,8 @@ def _check_paths(cmd) -> None:
         if Path(p).absolute() in seen:
             raise ValueError(f"{flag(name)} {p}: is also {seen[Path(p).absolute()]}")
         seen[Path(p).absolute()] = flag(name)
+    for d, names in spec.get("run_folders", lambda c: [])(cmd):
+        checkpoint.check_run_folder(d, names)
     for d in spec.get("runs", lambda c: [])(cmd):
         checkpoint.check_run_dir(d)
 

@@ -28,26 +28,32 @@ def to_json(cfg: Any) -> str:
     return json.dumps(obj, sort_keys=True)
 
 
-def from_dict(cls: type, d: dict) -> Any:
+def from_dict(cls: type, d: dict, name: str | None = None) -> Any:
     """Rebuild a (possibly nested) config dataclass from ``dataclasses.asdict`` output.
 
-    Unknown keys are an error naming the key, so a stale or hand-edited config is not silently dropped.
+    Unknown keys are an error naming the key, so a stale or hand-edited config is not silently dropped;
+    so is anything but a dict (e.g. a JSON list) where a config belongs, named by ``name`` (the field it
+    was read from, e.g. ``"model_config"``; nested configs add their field: ``"model_config.branch"``).
     Lists become tuples (JSON has no tuples; the dataclasses are frozen and hashable).
     """
+    where = name or cls.__name__
+    if not isinstance(d, dict):
+        raise ValueError(
+            f"{where}: expected an object (a JSON dict of {cls.__name__}'s fields), got {type(d).__name__}"
+        )
     fields = {f.name: f for f in dataclasses.fields(cls)}
     unknown = set(d) - set(fields)
     if unknown:
-        raise ValueError(f"{cls.__name__}: unknown config field(s) {sorted(unknown)}")
+        raise ValueError(f"{where}: unknown {cls.__name__} field(s) {sorted(map(str, unknown))}")
     kwargs = {}
-    for name, value in d.items():
-        ftype = fields[name].type
-        sub = _dataclass_type(ftype)
-        if sub is not None and isinstance(value, dict):
-            kwargs[name] = from_dict(sub, value)
+    for key, value in d.items():
+        sub = _dataclass_type(fields[key].type)
+        if sub is not None:
+            kwargs[key] = from_dict(sub, value, f"{where}.{key}")
         elif isinstance(value, list):
-            kwargs[name] = tuple(tuple(v) if isinstance(v, list) else v for v in value)
+            kwargs[key] = tuple(tuple(v) if isinstance(v, list) else v for v in value)
         else:
-            kwargs[name] = value
+            kwargs[key] = value
     return cls(**kwargs)
 
 
@@ -110,8 +116,20 @@ def validate(cfg: Any, on_error: Callable[[ConfigError, tuple[str, ...]], None] 
     walk(cfg, ())
 
 
+SEED_MAX = 2**31 - 1
+"""the largest seed of any config: every field named ``seed`` or ``*_seed`` is an integer in [0, SEED_MAX].
+Seeds reach ``jax.random.key`` (int64 only), ``np.random.default_rng`` (no negatives), ``jnp.asarray`` with
+x64 off (int32: the Ma & Cheng controller's key) and ``seed + 1``; this range is safe on all of them."""
+
+
+def is_seed(name: str) -> bool:
+    """Whether a config field is a PRNG seed (range-checked by :class:`Checked`): ``seed`` or ``*_seed``."""
+    return name == "seed" or name.endswith("_seed")
+
+
 class Checked:
-    """Mixin of every config: type and finiteness checks from the annotations, then the class's ``check``."""
+    """Mixin of every config: type and finiteness checks from the annotations, the range of every seed
+    (:data:`SEED_MAX`), then the class's ``check``."""
 
     def __post_init__(self) -> None:
         if not _DEFERRED.get():
@@ -119,7 +137,14 @@ class Checked:
 
     def validate(self) -> None:
         for f in dataclasses.fields(self):  # type: ignore[arg-type]
-            _check_type(self, f.name, f.type, getattr(self, f.name))
+            value = getattr(self, f.name)
+            _check_type(self, f.name, f.type, value)
+            if is_seed(f.name) and _is_int(value) and not 0 <= value <= SEED_MAX:
+                raise ConfigError(
+                    type(self).__name__,
+                    f.name,
+                    f"must be an integer in [0, {SEED_MAX}] (a seed), got {value}",
+                )
         self.check()
 
     def check(self) -> None:

@@ -49,13 +49,13 @@ def run_demo(
     from dtrt_jax.data import traj100k
     from dtrt_jax.training import evaluate, predictor
 
+    gen = dataclasses.replace(C.Traj100kGeneratorConfig(), n=n, seed=seed)  # checked before --out is made
     enable_compilation_cache()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     times = {}
 
     t0 = time.perf_counter()
-    gen = dataclasses.replace(C.Traj100kGeneratorConfig(), n=n, seed=seed)
     console.print(f"[bold]1/5[/] generating {n} Traj100k-style trajectories (seed {seed})")
     ts = traj100k.generate(gen)
     traj100k.save(out / "traj100k_demo.npz", ts)

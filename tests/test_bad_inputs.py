@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import json
 import os
 import pickle
 import shutil
@@ -65,9 +66,14 @@ def run(counted_run):
 
 
 def _snapshot(root: Path) -> dict[str, str]:
-    """Every file and folder under root: relative path -> SHA-256 of the content ("dir" for folders)."""
+    """Every file and folder under root: relative path -> SHA-256 of the content ("dir" for folders,
+    "special" for a named pipe: reading it would block)."""
     return {
-        p.relative_to(root).as_posix(): "dir" if p.is_dir() else hashlib.sha256(p.read_bytes()).hexdigest()
+        p.relative_to(root).as_posix(): "dir"
+        if p.is_dir()
+        else hashlib.sha256(p.read_bytes()).hexdigest()
+        if p.is_file()
+        else "special"
         for p in sorted(root.rglob("*"))
     }
 
@@ -135,6 +141,21 @@ def _damaged(ws: Path, run: Path, how: str) -> Path:
                 f.write_bytes(f.read_bytes()[:10])
     return d
 
+
+SEED_COMMANDS = {
+    "generate": ("data", "generate-traj100k", "--n", "5", "--seed", "{seed}", "--out", "{ws}/g.npz"),
+    "predict": ("predict", "--checkpoint", "{run}", "--history", "{history}", "--seed", "{seed}"),
+    "train": ("train", "--data", "{data}", "--out", "{ws}/r", "--train.seed", "{seed}"),
+    "sim record": ("sim", "record", "--free", "1", "--avoid", "0", "--seed", "{seed}", "--out", "{ws}/r.npz"),
+    "demo": ("demo", "--n", "5", "--phrc-scenes", "0", "--seed", "{seed}", "--out", "{ws}/demo"),
+    "phrc train": (
+        *("phrc", "train", "--data", "{data}", "--out", "{ws}/p", "--results", "{ws}/p.json"),
+        *("--train.seed", "{seed}"),
+    ),
+    "phrc record": ("phrc", "record", "--avoid", "1", "--seed", "{seed}", "--out", "{ws}/pr.npz"),
+    "stats": ("data", "stats", "{data}", "--split-seed", "{seed}"),
+}
+"""a seed flag of each command that has one (the case's value replaces {seed}; demo: --out must not appear)"""
 
 CASES = {
     # 1. data loss: --out on a folder of the user's files (resuming or not)
@@ -301,12 +322,146 @@ CASES = {
         _predict(ws / "nope", e["history"]),
         ["nope", "no such checkpoint"],
     ),
+    # the second hostile pass (notes/issue21_hostile_pass.md)
+    # A.1: every seed field has one range, [0, 2**31 - 1], named by its flag
+    **{
+        f"{name} with seed {value}": (
+            lambda ws, e, cmd=cmd, value=value: (
+                [a.format(ws=ws, seed=value, **e) for a in cmd],
+                [cmd[cmd.index("{seed}") - 1], "2147483647", f"got {value}"],
+            )
+        )
+        for value in (10**23, 2**31, -1)
+        for name, cmd in SEED_COMMANDS.items()
+        if value == 10**23 or name in ("generate", "stats")
+    },
+    # A.2: meta.json valid JSON but not an object, or with a model_config that is not one
+    "evaluate with a meta.json that is a JSON array": lambda ws, e: (
+        [
+            "evaluate",
+            "--checkpoint",
+            str(_with_meta(ws, e["run"], lambda m: [1, 2])),
+            "--data",
+            str(e["data"]),
+        ],
+        ["ck/meta.json", "an array, not an object"],
+    ),
+    "predict with a model_config that is a list": lambda ws, e: (
+        _predict(_with_meta(ws, e["run"], lambda m: {**m, "model_config": []}), e["history"]),
+        ["ck", "model_config", "got list"],
+    ),
+    "predict with a nested model config that is a number": lambda ws, e: (
+        _predict(
+            _with_meta(ws, e["run"], lambda m: {**m, "model_config": {**m["model_config"], "branch": 3}}),
+            e["history"],
+        ),
+        ["ck", "model_config.branch", "got int"],
+    ),
+    # A.3: --n has an upper bound
+    "predict --n 100000000": lambda ws, e: (
+        _predict(e["run"], e["history"], "--n", "100000000", "--out", ws / "p.npz"),
+        ["--n", "Predict.n", "<= 10000"],
+    ),
+    # A.4: an episode the recording does not have
+    "sim render of an episode out of range": lambda ws, e: (
+        ["sim", "render", str(_recording(ws)), "--episode", "5", "--out", str(ws / "render")],
+        ["--episode 5", "rec.npz", "1 episode (0..0)"],
+    ),
+    # B.5: a named pipe (or device) is not read, by the one input check
+    "stats on a named pipe": lambda ws, e: (
+        ["data", "stats", str(_fifo(ws / "fifo.npz"))],
+        ["fifo.npz", "named pipe"],
+    ),
+    "predict from a named pipe": lambda ws, e: (
+        _predict(e["run"], _fifo(ws / "h.csv")),
+        ["h.csv", "named pipe"],
+    ),
+    "stats on a device": lambda ws, e: (
+        ["data", "stats", "/dev/null"],
+        ["/dev/null", "device"],
+    ),
+    # B.7: complex arrays are refused, not cast to real
+    "import a pickle with complex positions": lambda ws, e: (
+        ["data", "import-traj100k", str(_pickle(ws, complex_log=True)), "--out", str(ws / "x.npz")],
+        ["t.json", "'ee_log'", "complex"],
+    ),
+    "stats with complex positions": lambda ws, e: (
+        [
+            "data",
+            "stats",
+            str(_with(ws, e["data"], "c.npz", ee_pos=np.load(e["data"])["ee_pos"] * (1 + 1j))),
+        ],
+        ["c.npz", "'ee_pos'", "complex"],
+    ),
+    # B.8: image sizes the renderer cannot make are named by their flag
+    **{
+        f"sim render {flag} 100000": (
+            lambda ws, e, flag=flag: (
+                ["sim", "render", str(_recording(ws)), flag, "100000", "--out", str(ws / "render")],
+                [flag, "SimRender", "<= 2048"],
+            )
+        )
+        for flag in ("--width", "--height")
+    },
+    # B.9: dtrt phrc train refuses a folder of the user's files, as dtrt train does
+    "phrc train into a user folder": lambda ws, e: (
+        [
+            "phrc",
+            "train",
+            "--data",
+            str(_recording(ws)),
+            "--out",
+            str(_user_folder(ws)),
+            "--results",
+            str(ws / "p.json"),
+            "--runs",
+            "robot",
+        ],
+        ["mine", "not empty", "robot/", "log.jsonl"],
+    ),
+    "phrc train into a file": lambda ws, e: (
+        [
+            "phrc",
+            "train",
+            "--data",
+            str(_recording(ws)),
+            "--out",
+            str(shutil.copy(e["data"], ws / "d.npz")),
+            "--results",
+            str(ws / "p.json"),
+        ],
+        ["--out", "d.npz", "is a file"],
+    ),
+    # B.10: overflowing DCGT parameters are named by their flags, not by scipy's message
+    "control stability with overflowing parameters": lambda ws, e: (
+        ["control", "stability", "--damping", "1e308", "--stiffness", "1e308", "--mass", "1e-308"],
+        ["--mass 1e-308", "--damping 1e+308", "--stiffness 1e+308", "overflow"],
+    ),
+    "control stability with a tick that overflows": lambda ws, e: (
+        ["control", "stability", "--damping", "1e308"],
+        ["--damping 1e+308", "overflows float64"],
+    ),
 }
 
 
-def _pickle(ws: Path) -> Path:
-    (ws / "t.json").write_bytes(pickle.dumps(_original(), protocol=4))
+def _pickle(ws: Path, complex_log: bool = False) -> Path:
+    obj = _original()
+    if complex_log:
+        obj["ee_log"][0] = obj["ee_log"][0] * (1 + 1e-3j)
+    (ws / "t.json").write_bytes(pickle.dumps(obj, protocol=4))
     return ws / "t.json"
+
+
+def _with_meta(ws: Path, run: Path, edit) -> Path:
+    """A copy of the run whose meta.json is ``edit(meta)`` (valid JSON either way)."""
+    d = shutil.copytree(run, ws / "ck")
+    (d / "meta.json").write_text(json.dumps(edit(json.loads((d / "meta.json").read_text()))))
+    return d
+
+
+def _fifo(path: Path) -> Path:
+    os.mkfifo(path)
+    return path
 
 
 def _recording(ws: Path) -> Path:
@@ -334,8 +489,12 @@ def test_bad_input_is_one_line_exit_2_and_changes_nothing(case, data, run, tmp_p
     }
     argv, words = CASES[case](ws, env)
     before = _snapshot(tmp_path)
-    with pytest.raises(SystemExit) as e:
-        cli.main(argv)
+    x64 = jax.config.jax_enable_x64  # `control stability` turns float64 on for its process
+    try:
+        with pytest.raises(SystemExit) as e:
+            cli.main(argv)
+    finally:
+        jax.config.update("jax_enable_x64", x64)
     out = capsys.readouterr()
     lines = out.out.strip().splitlines()
     assert e.value.code == 2, (case, out.out)
@@ -411,6 +570,33 @@ def test_predictor_refuses_a_rate_that_is_not_a_rate(run):
     for bad in (float("nan"), 0.0, -10.0, float("inf")):
         with pytest.raises(ValueError, match="rate_hz must be a positive number"):
             load_predictor(run, rate_hz=bad)
+
+
+def test_the_seed_range_holds_on_every_path_a_seed_takes():
+    """The neighbour of the seed cases: 0 and SEED_MAX are accepted by every config with a seed, and by
+    everything a seed reaches (jax.random.key, also as seed + 1; jnp.asarray with x64 off; numpy's rng)."""
+    for s in (0, C.SEED_MAX):
+        C.TrainConfig(seed=s), C.WindowConfig(split_seed=s), C.PHRCWindowConfig(split_seed=s)
+        C.Traj100kGeneratorConfig(seed=s), C.TrainingSetConfig(seed=s), C.CremerConfig(centre_seed=s)
+        jax.random.key(s), jax.random.key(s + 1), jax.numpy.asarray(s), np.random.default_rng(s)
+    with pytest.raises(
+        C.ConfigError, match=r"CremerConfig.centre_seed must be an integer in \[0, 2147483647\]"
+    ):
+        C.CremerConfig(centre_seed=C.SEED_MAX + 1)
+
+
+def test_phrc_train_accepts_a_folder_of_its_own_runs(run, tmp_path):
+    """The neighbour of "phrc train into a user folder": its runs (one finished, one not started) are
+    accepted; a foreign file inside one of them is named as `dtrt train` names it."""
+    from dtrt_jax.training.phrc import RUNS
+
+    d = tmp_path / "runs"
+    shutil.copytree(run, d / "robot")
+    (d / "human").mkdir()
+    checkpoint.check_run_folder(d, RUNS)
+    (d / "human" / "notes.txt").write_text("mine")
+    with pytest.raises(checkpoint.CheckpointError, match=r"human: is not empty and holds no dtrt_jax run"):
+        checkpoint.check_run_folder(d, RUNS)
 
 
 def test_sim_record_progress_reports_rate_eta_and_the_size_up_front(monkeypatch, capsys):

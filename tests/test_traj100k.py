@@ -130,6 +130,14 @@ def test_malicious_pickle_refused_and_not_run(tmp_path, payload):
             r"trajectory 1: 'joint_pos_log' has \d+ samples but 'ee_log' has",
         ),
         (lambda d: d["joint_vel_log"].pop(), r"'joint_vel_log' has 4 trajectories but 'ee_log' has 5"),
+        (
+            lambda d: d["ee_log"].__setitem__(0, d["ee_log"][0] * (1 + 1e-3j)),
+            r"trajectory 0, field 'ee_log': expected real numbers, got complex",
+        ),
+        (
+            lambda d: d["joint_pos_log"].__setitem__(2, [list(r) for r in d["joint_pos_log"][2] * 1j]),
+            r"trajectory 2, field 'joint_pos_log': expected real numbers, got complex",
+        ),
     ],
 )
 def test_reader_bad_input(tmp_path, mutate, match):

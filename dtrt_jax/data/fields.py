@@ -24,12 +24,25 @@ def fail(source: str, name: str, problem: str):
 
 
 def input_file(path: str | os.PathLike, what: str = "file") -> Path:
-    """``path`` as a Path if it is an existing regular file; else FileNotFoundError / ValueError naming it."""
+    """``path`` as a Path if it is an existing regular file (or a link to one); else FileNotFoundError /
+    ValueError naming it. A named pipe, socket or device is refused without opening it (reading one would
+    block or never end)."""
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(f"{path}: no such {what}")
     if path.is_dir():
         raise ValueError(f"{path}: is a directory, not a {what}")
+    if not path.is_file():
+        kind = (
+            "a named pipe (FIFO)"
+            if path.is_fifo()
+            else "a socket"
+            if path.is_socket()
+            else "a device"
+            if path.is_char_device() or path.is_block_device()
+            else "not a regular file"
+        )
+        raise ValueError(f"{path}: is {kind}, not a regular {what}")
     return path
 
 
@@ -72,8 +85,9 @@ def array(source: str, name: str, a, shape: tuple, kind: str = "float", finite: 
         want = tuple("N" if s is None else s for s in shape)
         fail(source, name, f"expected shape {want if None in shape else tuple(shape)}, got {a.shape}")
     if kind == "float":
-        if not (np.issubdtype(a.dtype, np.floating) or np.issubdtype(a.dtype, np.integer)):
-            fail(source, name, f"expected numbers, got dtype {a.dtype}")
+        problem = number_problem(a)
+        if problem:
+            fail(source, name, problem)
         if finite and a.size and not np.isfinite(a).all():
             idx = np.argwhere(~np.isfinite(a))[0].tolist()
             fail(source, name, f"non-finite value at index {idx}")
@@ -82,6 +96,18 @@ def array(source: str, name: str, a, shape: tuple, kind: str = "float", finite: 
     elif kind == "bool" and not (a.dtype == bool or np.issubdtype(a.dtype, np.integer)):
         fail(source, name, f"expected booleans, got dtype {a.dtype}")
     return a
+
+
+def number_problem(a: np.ndarray) -> str | None:
+    """Why ``a`` is not an array of real numbers (floats or integers), or None. Complex values are refused,
+    not cast: casting to float would drop the imaginary part silently."""
+    if a.dtype == object:
+        return "object arrays are not allowed"
+    if np.issubdtype(a.dtype, np.complexfloating):
+        return f"expected real numbers, got complex dtype {a.dtype} (casting would drop the imaginary part)"
+    if not (np.issubdtype(a.dtype, np.floating) or np.issubdtype(a.dtype, np.integer)):
+        return f"expected numbers, got dtype {a.dtype}"
+    return None
 
 
 def as_integer(a) -> int | None:

@@ -90,6 +90,11 @@ def sample_bytes() -> int:
     return 4 * sum(widths)
 
 
+class EpisodeRangeError(IndexError, ValueError):
+    """An episode index outside the recording: an IndexError, and a ValueError, so that the CLI reports it as
+    one line."""
+
+
 @dataclasses.dataclass(frozen=True)
 class PHRCRecording:
     """An in-memory recording (numpy arrays, schema above). ``samples`` and ``episodes`` hold the optional
@@ -119,7 +124,8 @@ class PHRCRecording:
     def episode(self, i: int) -> dict:
         """Episode i as a dict of per-sample slices and per-episode values."""
         if not 0 <= i < self.n_episodes:
-            raise IndexError(f"episode {i} out of range (0..{self.n_episodes - 1})")
+            n = self.n_episodes
+            raise EpisodeRangeError(f"episode {i} out of range: the recording has {n} episodes (0..{n - 1})")
         a, n = int(self.offsets[i]), int(self.lengths[i])
         out = {k: getattr(self, k)[a : a + n] for k in _REQUIRED_SAMPLE}
         out.update({k: v[a : a + n] for k, v in self.samples.items()})

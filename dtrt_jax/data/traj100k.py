@@ -257,13 +257,14 @@ def _as_matrix(a, width: int, path: Path, field: str, i: int) -> np.ndarray:
     where = f"{path}: trajectory {i}, field '{field}'"
     if isinstance(a, (list, tuple)):
         try:
-            a = np.asarray(a, dtype=np.float64)
+            a = np.asarray(a)
         except ValueError as e:
             raise ValueError(f"{where}: ragged rows ({e})") from e
     if not isinstance(a, np.ndarray):
         raise ValueError(f"{where}: expected an array, got {type(a).__name__}")
-    if a.dtype == object or not np.issubdtype(a.dtype, np.number):
-        raise ValueError(f"{where}: expected a numeric array, got dtype {a.dtype} (ragged rows?)")
+    problem = fields.number_problem(a)  # the data-field layer's dtype rule: real numbers, never complex
+    if problem:
+        raise ValueError(f"{where}: {problem}{' (ragged rows?)' if a.dtype == object else ''}")
     if a.ndim != 2 or a.shape[1] != width:
         raise ValueError(f"{where}: expected shape (L, {width}), got {a.shape}")
     if not np.isfinite(a).all():

@@ -20,6 +20,11 @@ class RenderUnavailable(RuntimeError):
     pass
 
 
+MAX_SIDE = 2048
+"""the largest image width or height: the offscreen framebuffer is enlarged to the image (the model's is
+640 x 480), and an episode's frames are held in memory for the GIF (2048 x 2048 RGB: 12.6 MB a frame)"""
+
+
 def render_episode(
     rec: phrc.PHRCRecording,
     episode: int,
@@ -29,7 +34,13 @@ def render_episode(
     height: int = 480,
     n_obstacles: int | None = None,
 ) -> list[Path]:
-    """Write PNG frames ``frame_XXXX.png`` and ``episode.gif`` of one episode into ``out_dir``."""
+    """Write PNG frames ``frame_XXXX.png`` and ``episode.gif`` of one episode into ``out_dir``; images of
+    ``width`` x ``height`` pixels, each at most :data:`MAX_SIDE`."""
+    for name, v in (("width", width), ("height", height)):
+        if isinstance(v, bool) or not isinstance(v, int) or not 1 <= v <= MAX_SIDE:
+            raise ValueError(
+                f"render_episode: {name} must be an integer in [1, {MAX_SIDE}] pixels, got {v!r}"
+            )
     os.environ.setdefault("MUJOCO_GL", "egl")
     import mujoco
     from PIL import Image
@@ -46,6 +57,8 @@ def render_episode(
     d = mujoco.MjData(m)
     if n_obs:
         d.mocap_pos[:] = ep["obstacle_pos"]
+    m.vis.global_.offwidth = max(m.vis.global_.offwidth, width)  # the framebuffer holds the image
+    m.vis.global_.offheight = max(m.vis.global_.offheight, height)
     try:
         renderer = mujoco.Renderer(m, height, width)
     except Exception as e:  # the GL backends raise assorted types

@@ -122,6 +122,11 @@ def read_meta(directory: str | os.PathLike) -> dict:
         meta = json.loads(f.read_text())
     except json.JSONDecodeError as e:
         raise CheckpointError(f"{f}: corrupt meta.json ({e})") from e
+    if not isinstance(meta, dict):
+        kind = {list: "an array", str: "a string", bool: "a boolean", type(None): "null"}.get(
+            type(meta), "a number"
+        )
+        raise CheckpointError(f"{f}: not a dtrt_jax checkpoint (meta.json holds {kind}, not an object)")
     if meta.get("format") != FORMAT:
         raise CheckpointError(f"{f}: not a dtrt_jax checkpoint (format {meta.get('format')!r})")
     if meta.get("version") != VERSION:
@@ -246,6 +251,26 @@ def check_run_dir(directory: str | os.PathLike) -> None:
             f"{d}: is not empty and holds no dtrt_jax run (no meta.json); refusing to write a run among other "
             "files: use a new or empty directory"
         )
+
+
+def check_run_folder(directory: str | os.PathLike, names: tuple[str, ...]) -> None:
+    """``check_run_dir`` for a folder of runs named ``names`` (``dtrt phrc train --out``: robot/, human/, ...):
+    refuse a file, or a folder holding anything but those runs; each of them that exists is checked as a run
+    directory."""
+    d = Path(directory)
+    if d.exists() and not d.is_dir():
+        raise CheckpointError(f"{d}: is a file, not a folder of runs")
+    if not d.exists():
+        return
+    other = sorted(p.name for p in d.iterdir() if p.name not in names)
+    if other:
+        shown = ", ".join(other[:5]) + (f" and {len(other) - 5} more" if len(other) > 5 else "")
+        raise CheckpointError(
+            f"{d}: is not empty and holds other things than the runs {'/, '.join(names)}/ ({shown}); refusing "
+            "to write runs among other files: use a new or empty directory"
+        )
+    for name in names:
+        check_run_dir(d / name)
 
 
 def open_run(directory: str | os.PathLike, meta: dict, resume_step: int | None) -> dict:

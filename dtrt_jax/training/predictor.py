@@ -29,8 +29,8 @@ from dtrt_jax.training import checkpoint
 def build_from_meta(meta: dict):
     """(ModelFns, model config, window config, stats) of a checkpoint's meta.json."""
     name = meta["model"]
-    model_cfg = C.from_dict(registry.config_class(name), meta["model_config"])
-    wcfg = C.from_dict(C.WindowConfig, meta["window_config"])
+    model_cfg = C.from_dict(registry.config_class(name), meta["model_config"], "model_config")
+    wcfg = C.from_dict(C.WindowConfig, meta["window_config"], "window_config")
     stats = windows.stats_from_json(meta["stats"])
     fns = registry.build(name, model_cfg, stats, wcfg.t_obs, wcfg.t_fut, float(meta["dt"]))
     return fns, model_cfg, wcfg, stats
