@@ -92,10 +92,12 @@ def rt_vs_official(port: dict, official: dict) -> dict:
     """Port/official ratios from one ``bench_model("rt")`` report and one anchor report (> 1: port better):
     training samples/s at batch 256, batch-1 most-likely latency (official/port), batch-4096 throughput."""
     return {
-        "train_samples_per_s": port["train_b256"]["samples_per_s"] / official["train_b256"]["samples_per_s_median"],
+        "train_samples_per_s": port["train_b256"]["samples_per_s"]
+        / official["train_b256"]["samples_per_s_median"],
         "ml_b1_latency": official["ml_b1"]["p50_ms"] / port["most_likely_b1"]["p50_ms"],
         "best_of_20_b1_latency": official["bo20_b1"]["p50_ms"] / port["best_of_20_b1"]["p50_ms"],
-        "ml_b4096_throughput": port["most_likely_b4096"]["windows_per_s"] / official["ml_b4096"]["pred_per_s"],
+        "ml_b4096_throughput": port["most_likely_b4096"]["windows_per_s"]
+        / official["ml_b4096"]["pred_per_s"],
     }
 
 
@@ -200,7 +202,9 @@ def run(a: Config) -> dict:
         report["models"][name] = bench_model(name, a)
     if "rt" in report["models"] and a.anchor_python is not None:
         report["load_avg_before_anchor"] = os.getloadavg()
-        report["rt_official"] = run_anchor(a.anchor_python, a.anchor_script, "cpu" if backend == "cpu" else "cuda")
+        report["rt_official"] = run_anchor(
+            a.anchor_python, a.anchor_script, "cpu" if backend == "cpu" else "cuda"
+        )
         report["rt_vs_official"] = rt_vs_official(report["models"]["rt"], report["rt_official"])
     a.results.mkdir(parents=True, exist_ok=True)
     path = a.results / f"bench_predict_{backend}{'_' + a.tag if a.tag else ''}.json"

@@ -76,7 +76,11 @@ def run(cfg: Config) -> dict:
     if cfg.compare.exists():
         with np.load(cfg.compare, allow_pickle=False) as z:
             fp = json.loads(str(z["fingerprint"]))
-            same = (fp.get("seed"), fp["sim"]["duration"], float(z["alpha"])) == (cfg.seed, cfg.duration, cfg.alpha)
+            same = (fp.get("seed"), fp["sim"]["duration"], float(z["alpha"])) == (
+                cfg.seed,
+                cfg.duration,
+                cfg.alpha,
+            )
             if same and cfg.world == "ideal":
                 stored = np.asarray(z["grad"], np.float64), np.asarray(z["w0"], np.float64)
     if stored is not None:

@@ -245,8 +245,9 @@ def _np_rt_decode(p, x, state, classes, noise, K):
                     a = mu
                 else:
                     L = np.asarray(
-                        rt.cholesky_factor(jnp.asarray(lin("gauss_log_sigma", h)), jnp.tanh(lin("gauss_corr", h)))
-                        .matrix(),
+                        rt.cholesky_factor(
+                            jnp.asarray(lin("gauss_log_sigma", h)), jnp.tanh(lin("gauss_corr", h))
+                        ).matrix(),
                         np.float64,
                     )
                     a = mu + L @ noise[b, r, t]
@@ -271,7 +272,12 @@ def test_rt_decoder_matches_a_one_hot_reference(models):
     classes = np.array([[2, 0], [3, 3], [1, 2]])
     noise = np.random.default_rng(3).normal(size=(3, 2, 12, 3))
     _, _, a = module.apply(
-        params, x, state, jnp.asarray(noise, jnp.float32), jnp.asarray(classes), method=rt.RobotTrajectron.decode
+        params,
+        x,
+        state,
+        jnp.asarray(noise, jnp.float32),
+        jnp.asarray(classes),
+        method=rt.RobotTrajectron.decode,
     )
     ref = _np_rt_decode(params["params"], x, state, classes, noise, K)
     np.testing.assert_allclose(np.asarray(a), ref, rtol=1e-4, atol=1e-4)

@@ -235,7 +235,9 @@ def _drive(ctrl, params, n=60):
         st, x, xd = carry
         obs = obs_of(k * DT, x, xd)
         if ctrl.predict is not None:  # the simulator's 50 Hz hook: every second tick
-            st = jax.lax.cond(k.astype(jnp.int32) % 2 == 0, lambda s: ctrl.predict(params, s, obs), lambda s: s, st)
+            st = jax.lax.cond(
+                k.astype(jnp.int32) % 2 == 0, lambda s: ctrl.predict(params, s, obs), lambda s: s, st
+            )
         st, cmd = ctrl.step(params, st, obs)
         return (st, cmd.x_cmd, (cmd.x_cmd - x) / DT), cmd
 
@@ -260,7 +262,9 @@ def test_controllers_run_and_assist_along_the_push():
     )
 
     m_ctrl = ma_ctrl.bayes_assist_controller(DT, lambda p, w, k: MC.predict(p, MC_STATS, w, k), MC_CFG.window)
-    mp = ma_ctrl.BayesAssistParams(MC_PARAMS, *(jnp.asarray(v) for v in (10.0, 100.0, 1e4, 1e-6)), jnp.asarray(0))
+    mp = ma_ctrl.BayesAssistParams(
+        MC_PARAMS, *(jnp.asarray(v) for v in (10.0, 100.0, 1e4, 1e-6)), jnp.asarray(0)
+    )
     m_cmd = jax.tree.map(np.asarray, jax.jit(lambda p: _drive(m_ctrl, p))(mp))
 
     def cv_forecast(p, buf):
@@ -355,7 +359,9 @@ def test_baseline_controllers_run_a_tiny_sim_episode():
         v = (buf[-1, :3] - buf[-2, :3]) / DT
         return buf[-1, :3] + DT * jnp.arange(1, 13, dtype=jnp.float32)[:, None] * v
 
-    mp = ma_ctrl.BayesAssistParams(MC_PARAMS, *(jnp.asarray(v) for v in (10.0, 100.0, 1e4, 1e-6)), jnp.asarray(0))
+    mp = ma_ctrl.BayesAssistParams(
+        MC_PARAMS, *(jnp.asarray(v) for v in (10.0, 100.0, 1e4, 1e-6)), jnp.asarray(0)
+    )
     cases = [
         (
             full,

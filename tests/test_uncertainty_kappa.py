@@ -19,8 +19,14 @@ def paper(f):
 
 @pytest.mark.parametrize("f", [np.zeros(3), np.array([3.0, -1.0, 0.5]), np.array([40.0, 0.0, 0.0])])
 def test_limits(f):
-    law = lambda vr, vh, beta: dcgt.uncertainty_role_weights(jnp.asarray(f), ALPHA, G, EPS, vr, vh, beta, FLOOR)  # noqa: E731
-    for vr, vh, beta in ((1e-6, 4e-6, 0.0), (2e-6, 2e-6, 0.5), (2e-6, 2e-6, 3.0)):  # β = 0 or σ_r = σ_h: the paper
+    law = lambda vr, vh, beta: dcgt.uncertainty_role_weights(
+        jnp.asarray(f), ALPHA, G, EPS, vr, vh, beta, FLOOR
+    )  # noqa: E731
+    for vr, vh, beta in (
+        (1e-6, 4e-6, 0.0),
+        (2e-6, 2e-6, 0.5),
+        (2e-6, 2e-6, 3.0),
+    ):  # β = 0 or σ_r = σ_h: the paper
         k, omk = law(vr, vh, beta)
         np.testing.assert_allclose(k, paper(f), rtol=1e-6)
         np.testing.assert_allclose(k + omk, 1.0, rtol=1e-6)
@@ -42,7 +48,9 @@ def test_gradient_matches_finite_differences(x64):
 
     def kappa(theta):
         beta, log_vr, log_vh, alpha = theta
-        return dcgt.uncertainty_role_weights(f, alpha, G, EPS, jnp.exp(log_vr), jnp.exp(log_vh), beta, FLOOR)[0]
+        return dcgt.uncertainty_role_weights(f, alpha, G, EPS, jnp.exp(log_vr), jnp.exp(log_vh), beta, FLOOR)[
+            0
+        ]
 
     theta = jnp.array([0.7, np.log(3e-5), np.log(1e-6), 0.2])
     g = jax.grad(kappa)(theta)

@@ -202,7 +202,9 @@ class RobotTrajectron(nn.Module):
     def posterior_logits(self, x: jax.Array, y_e: jax.Array) -> jax.Array:
         return _zero_mean(self.posterior_out(jnp.concatenate([x, y_e], axis=-1)))
 
-    def decode(self, x: jax.Array, state: jax.Array, noise: jax.Array | None, classes: jax.Array | None = None):
+    def decode(
+        self, x: jax.Array, state: jax.Array, noise: jax.Array | None, classes: jax.Array | None = None
+    ):
         """Roll the GRU over the horizon for every latent row.
 
         x: (B, history_dim); state: (B, 9); classes: (B, R) int class of each row, or None for the
