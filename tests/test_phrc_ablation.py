@@ -1,0 +1,37 @@
+"""`experiments/phrc_ablation.py`'s selection rule and generated diagnosis, on hand-built rows."""
+
+from experiments import phrc_ablation as A
+
+
+def _row(name, mu, success=100.0, collided=0.0, **variant):
+    v = {"human": "dtrt", "robot": "dtrt", "kappa": "force", "world": "published", **variant}
+    agg = {k: {"mean": 1.0, "ci": 0.0} for k in ("theta_deg", "i_asst", "w", "theta_deg_ur", "rms_ff", "rms_fb",
+                                                  "rms_kv", "along_kv")}  # fmt: skip
+    agg.update(mu_pct={"mean": mu}, success={"mean": success}, collided={"mean": collided})
+    return {"name": name, "label": name, "variant": v, "aggregate": agg}
+
+
+def test_selection_takes_the_highest_mu_among_eligible_learned_rows():
+    rows = [
+        _row("dtrt", 25.0),
+        _row("fade4", 33.8, success=99.6),
+        _row("fade8", 35.2, success=98.0),  # below the success floor
+        _row("collides", 40.0, collided=1.0),  # above the collision ceiling
+        _row("oracle_measured", 67.7, human="oracle", robot="nominal"),  # not a learned row
+        _row("kappa_half", 50.0, kappa="half"),  # not the paper's κ
+        _row("ideal_world", 45.0, world="ideal"),  # another world
+    ]
+    assert A.select_row(rows)["name"] == "fade4"
+    assert A.select_row([_row("fade8", 35.2, success=98.0)]) is None
+    text = "\n".join(A.findings(rows))
+    assert "**fade4** (" in text and "33.8%" in text
+
+
+def test_findings_cite_only_rows_that_ran():
+    assert A.findings([]) == []
+    oracle_only = A.findings(
+        [_row("oracle", 18.5, human="oracle"), _row("oracle_measured", 67.7, human="oracle")]
+    )
+    assert any("67.7%" in line for line in oracle_only) and not any(
+        "Selection" in line for line in oracle_only
+    )
