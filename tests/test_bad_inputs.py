@@ -692,7 +692,7 @@ def _state_target(ds, meta):
 
 @pytest.mark.parametrize(
     "seed",  # the kinds of event by seed: log, meta, save, remove; save and remove by default (the debris)
-    [pytest.param(0, marks=pytest.mark.slow), pytest.param(1, marks=pytest.mark.slow), 2, 3],
+    [*(pytest.param(k, marks=pytest.mark.slow) for k in (0, 1, 2)), 3],
 )
 def test_killed_at_a_random_moment_resumes_exactly_without_debris(seed, data, counted_run, tmp_path):
     """SIGKILL at a checkpoint event drawn by the seed (each kind of event over the four seeds, the occurrence

@@ -75,10 +75,12 @@ def test_one_batched_run_equals_a_loop_over_settings(dtrt_method):
     run = sweep.make_runner(sim_cfg, dtrt_method, "cpu")
     per = sweep.run_settings(run, sweep.settings_params(base, settings), keys, 0.01)
     assert per["w"].shape == (3, 2)
+    single = None  # one compiled single-setting runner: the settings differ only in the params' values
     for i, s in enumerate(settings):
         cfg = dataclasses.replace(base, alpha=s.alpha, kappa_max=s.kappa_max, kappa_fixed=s.kappa_fixed)
         one = M.make_method("dtrt", dcgt_cfg=cfg)
-        ep = E.method_runner(sim_cfg, one, "cpu").avoid(keys, one.params)
+        single = single or E.method_runner(sim_cfg, one, "cpu")
+        ep = single.avoid(keys, one.params)
         ref = E.episode_metrics(ep, 0.01)
         for k in ("w", "fr_rough", "n_collisions"):
             np.testing.assert_allclose(per[k][i], ref[k], rtol=1e-5, atol=1e-7)
