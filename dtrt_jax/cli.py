@@ -18,7 +18,7 @@ import sys
 import time
 import typing
 from pathlib import Path
-from typing import Annotated, Union
+from typing import Annotated, ClassVar, Union
 
 import tyro
 
@@ -47,13 +47,26 @@ def _fail(msg: str) -> None:
     raise SystemExit(2)
 
 
+_FORCE_HELP = "replace output files that already exist (without it, an existing output file is an error)"
+
+
+@dataclasses.dataclass(frozen=True)
+class WritesFiles(C.Checked):
+    """A command that writes output files by name: an existing one is replaced only with ``--force``. A
+    command with an output directory names in ``WRITES`` (glob patterns) the files it writes there."""
+
+    WRITES: ClassVar[tuple[str, ...]] = ()
+
+    force: Annotated[bool, tyro.conf.arg(help=_FORCE_HELP)] = dataclasses.field(default=False, kw_only=True)
+
+
 # --------------------------------------------------------------------------------------------------------
 # dtrt data ...
 # --------------------------------------------------------------------------------------------------------
 
 
 @dataclasses.dataclass(frozen=True)
-class DataImportTraj100k(C.Checked):
+class DataImportTraj100k(WritesFiles):
     """Import the original Traj100k file (a pickle named .json) through a restricted unpickler."""
 
     file: Positional[Path]
@@ -78,7 +91,7 @@ class DataImportTraj100k(C.Checked):
 
 
 @dataclasses.dataclass(frozen=True)
-class DataGenerateTraj100k(C.Checked):
+class DataGenerateTraj100k(WritesFiles):
     """Generate a Traj100k-style set (batched JAX, kinematic end-effector with a noisy servo)."""
 
     gen: Annotated[C.Traj100kGeneratorConfig, tyro.conf.arg(name="")] = C.Traj100kGeneratorConfig()
@@ -95,7 +108,7 @@ class DataGenerateTraj100k(C.Checked):
 
 
 @dataclasses.dataclass(frozen=True)
-class DataStats(C.Checked):
+class DataStats(WritesFiles):
     """Trajectory statistics and reference-predictor ADE/FDE (mm) on the test windows."""
 
     file: Positional[Path]
@@ -142,9 +155,18 @@ class Data(C.Checked):
 
 
 @dataclasses.dataclass(frozen=True)
-class Demo(C.Checked):
+class Demo(WritesFiles):
     """Quick end-to-end demo on built-in defaults (CPU, a few minutes): Traj100k prediction with the shipped
     DTRT, then a short pHRC loop (DTRT under DCGT vs impedance control); writes results/demo/."""
+
+    WRITES = (
+        "traj100k_demo.npz",
+        "stats.json",
+        "trajectories.png",
+        "predictions.png",
+        "phrc_loop.png",
+        "phrc_metrics.*",
+    )
 
     out: Path = Path("results/demo")
     n: int = 3000
@@ -356,7 +378,7 @@ class Control(C.Checked):
 
 
 @dataclasses.dataclass(frozen=True)
-class SimRecord(C.Checked):
+class SimRecord(WritesFiles):
     """Record simulated pHRC episodes (MJX UR5, impedance control, simulated human) as an NPZ recording."""
 
     free: int = 40
@@ -419,8 +441,10 @@ class SimRecord(C.Checked):
 
 
 @dataclasses.dataclass(frozen=True)
-class SimPlot(C.Checked):
+class SimPlot(WritesFiles):
     """Plot a pHRC recording: end-effector paths with obstacles (3-D, top, side) and force/kappa series."""
+
+    WRITES = ("paths.png", "forces.png", "clearance.png")
 
     file: Positional[Path]
     out: Path = Path("results/sim_plots")
@@ -455,8 +479,10 @@ class SimPlot(C.Checked):
 
 
 @dataclasses.dataclass(frozen=True)
-class SimRender(C.Checked):
+class SimRender(WritesFiles):
     """Render one recorded episode headless with MuJoCo (MUJOCO_GL=egl by default): PNG frames and a GIF."""
+
+    WRITES = ("frame_*.png", "episode.gif")
 
     file: Positional[Path]
     episode: int = 0
@@ -586,7 +612,7 @@ class Train(C.Checked):
 
 
 @dataclasses.dataclass(frozen=True)
-class Evaluate(C.Checked):
+class Evaluate(WritesFiles):
     """ML and best-of-20 ADE/FDE (mm) of a checkpoint on a data file's test windows."""
 
     checkpoint: Path
@@ -631,7 +657,7 @@ PREDICT_MAX_SAMPLES = 10_000
 
 
 @dataclasses.dataclass(frozen=True)
-class Predict(C.Checked):
+class Predict(WritesFiles):
     """Predict the future of one observed history (CSV with x,y,z columns, or NPZ with `positions`; a
     human-branch checkpoint also reads the force: the CSV's further columns, or the NPZ's `extra`)."""
 
@@ -784,7 +810,7 @@ def _size(n_bytes: float) -> str:
 
 
 @dataclasses.dataclass(frozen=True)
-class PHRCRecord(C.TrainingSetConfig):
+class PHRCRecord(C.TrainingSetConfig, WritesFiles):
     """Record the pHRC training set with C MuJoCo physics on the CPU (`sim/cpu.py`: the MJX simulator's
     controller, human, sensor and IK, ~1000x faster than MJX on a CPU), under impedance control:
 
@@ -819,7 +845,7 @@ class PHRCRecord(C.TrainingSetConfig):
 
 
 @dataclasses.dataclass(frozen=True)
-class PHRCTrain(C.Checked):
+class PHRCTrain(WritesFiles):
     """Train DTRT's robot branch (free episodes), human branch (avoid episodes) and Franceschi's LSTM+FC
     (avoid episodes) on a pHRC recording with the same windows and budget; --ship exports the best
     parameters to checkpoints/dtrt_phrc/{robot,human} and checkpoints/franceschi_phrc."""
@@ -979,6 +1005,18 @@ def _phrc_runs() -> tuple[str, ...]:
     return RUNS
 
 
+def _refuse_replacing(path: Path, kind: str, flag: str, writes: tuple[str, ...]) -> None:
+    """An existing output file, or a file of ``writes`` in an existing output directory, is an error
+    (``--force`` replaces them)."""
+    if kind == "file" and path.exists():
+        raise ValueError(f"{flag} {path}: exists; pass --force to replace it")
+    if kind == "dir" and path.is_dir():
+        there = sorted({f.name for pattern in writes for f in path.glob(pattern)})
+        if there:
+            shown = ", ".join(there[:3]) + (f" and {len(there) - 3} more" if len(there) > 3 else "")
+            raise ValueError(f"{flag} {path}: already holds {shown}; pass --force to replace them")
+
+
 def _check_paths(cmd) -> None:
     """The output-path guard: every path a command reads or writes, checked before it starts."""
     from dtrt_jax.data import fields
@@ -999,6 +1037,8 @@ def _check_paths(cmd) -> None:
     for name, p in outputs:
         kind = "file" if (name, p) in get("files") else "dir"
         check_output(p, kind, inputs=inputs, what=flag(name))
+        if not getattr(cmd, "force", False):
+            _refuse_replacing(Path(p), kind, flag(name), getattr(cmd, "WRITES", ()))
         if Path(p).absolute() in seen:
             raise ValueError(f"{flag(name)} {p}: is also {seen[Path(p).absolute()]}")
         seen[Path(p).absolute()] = flag(name)

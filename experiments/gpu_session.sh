@@ -5,11 +5,13 @@
 #           bench_predict (dtrt rt lstm_fc traj_transformer) -> bench_predict_gpu.json; RT's released PyTorch code
 #           on the same GPU (.anchor/rt_bench_torch.py, copied from ../shared/anchors) -> rt_bench_torch_gpu.json
 #   sweep   the kappa/alpha sweep with DTRT, 1024 scenes x 15 settings (MJX), its chunk times -> misc.tgz
+#   diffalpha  experiments/differentiable_alpha.py (check, tune, evaluate; float32 matmuls at full precision)
+#           from an empty results/diffalpha (the committed one is another loop's) -> diffalpha.tgz
 #   grad    dW/dalpha through the loop on 256 scenes x 10 s (one value-and-grad call, timed) -> grad_gpu.json
 #   table1  RT and the Trajectory Transformer (10 Hz protocol) for the time left -> rt_runs.tgz and one
 #           traj_transformer_seed<k>.tgz per Transformer run (the logs and the partial table in misc.tgz)
 # Carry .whl (../shared/tools/device-wheels.sh tyro==1.0.17 rich==15.0.0 ...) and .anchor.
-#   STAGES="bench sweep grad table1" LIMIT_S=570 bash experiments/gpu_session.sh
+#   STAGES="bench sweep grad diffalpha table1" LIMIT_S=570 bash experiments/gpu_session.sh
 set -uo pipefail
 T0=$(date +%s)
 WHEELS=${WHEELS:-.whl} source experiments/gpu_env.sh
@@ -33,6 +35,11 @@ for stage in ${STAGES:-bench sweep grad table1}; do
     sweep)
       timeout $(( L - 20 )) python3 experiments/sweep_kappa_alpha.py --n 1024 --chunk 256 --backend mjx \
         --out "$MISC/sweep" --deadline-s $(( L - 60 )) 2>&1 | tee "$MISC/sweep.log" | tail -20 ;;
+    diffalpha)
+      rm -rf results/diffalpha
+      JAX_DEFAULT_MATMUL_PRECISION=highest timeout $(( L - 20 )) python3 experiments/differentiable_alpha.py \
+        --deadline-s $(( L - 60 )) 2>&1 | tee "$MISC/diffalpha.log" | tail -12
+      tar czf "$OUT/diffalpha.tgz" results/diffalpha results/differentiable_alpha.* 2>/dev/null ;;
     grad)
       timeout $(( L - 20 )) python3 -m experiments.grad_timing --n 256 --out "$OUT/grad_gpu.json" 2>&1 \
         | tee "$MISC/grad.log" | tail -6 ;;

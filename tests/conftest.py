@@ -14,6 +14,21 @@ enable_compilation_cache(
 )
 
 
+SHARED_PROGRAMS = {
+    name: "tiny_dtrt_training"
+    for name in ("test_training.py", "test_checkpoint_selection.py", "test_bad_inputs.py")
+}
+"""test modules that compile the same programs (the tiny DTRT run of `test_training.TC`): one xdist group, so
+they run on one worker one after another and the later ones load the programs from the compilation cache"""
+
+
+def pytest_collection_modifyitems(config, items):
+    # `--dist loadgroup` (pyproject): one group per test file (a module's fixtures are computed once), except
+    # the files of SHARED_PROGRAMS, which share one.
+    for item in items:
+        item.add_marker(pytest.mark.xdist_group(SHARED_PROGRAMS.get(item.path.name, item.path.name)))
+
+
 @pytest.fixture
 def key(request):
     """A fresh PRNG key per test, derived from the test's name so tests stay independent of order."""

@@ -432,6 +432,42 @@ CASES = {
         ],
         ["--out", "d.npz", "is a file"],
     ),
+    # an existing output file is replaced only with --force (every command that writes files by name)
+    **{
+        f"{' '.join(argv[:2])} onto an existing {flag}": (
+            lambda ws, e, argv=argv, flag=flag: (
+                [a.format(ws=ws, run=e["run"], data=e["data"], history=e["history"]) for a in argv]
+                + [flag, str(_mine(ws, "mine.out"))],
+                [flag, "mine.out", "exists", "--force"],
+            )
+        )
+        for argv, flag in (
+            (("predict", "--checkpoint", "{run}", "--history", "{history}"), "--out"),
+            (("predict", "--checkpoint", "{run}", "--history", "{history}"), "--plot"),
+            (("evaluate", "--checkpoint", "{run}", "--data", "{data}"), "--json"),
+            (("data", "stats", "{data}"), "--json"),
+            (("data", "generate-traj100k", "--n", "5"), "--out"),
+            (("data", "import-traj100k", "{data}"), "--out"),
+            (("sim", "record", "--free", "1", "--avoid", "0"), "--out"),
+            (("sim", "record", "--free", "1", "--avoid", "0", "--out", "{ws}/r.npz"), "--csv"),
+            (("phrc", "record", "--avoid", "1"), "--out"),
+            (("phrc", "train", "--data", "{data}", "--out", "{ws}/p"), "--results"),
+        )
+    },
+    # ... and a file the command writes into an existing output folder
+    **{
+        f"{' '.join(argv[:2])} into a folder holding {name}": (
+            lambda ws, e, argv=argv, name=name: (
+                [a.format(rec=_recording(ws)) for a in argv] + ["--out", str(_mine(ws / "out", name).parent)],
+                ["--out", "already holds", name, "--force"],
+            )
+        )
+        for argv, name in (
+            (("demo", "--n", "5"), "stats.json"),
+            (("sim", "plot", "{rec}"), "paths.png"),
+            (("sim", "render", "{rec}"), "episode.gif"),
+        )
+    },
     # B.10: overflowing DCGT parameters are named by their flags, not by scipy's message
     "control stability with overflowing parameters": lambda ws, e: (
         ["control", "stability", "--damping", "1e308", "--stiffness", "1e308", "--mass", "1e-308"],
@@ -457,6 +493,12 @@ def _with_meta(ws: Path, run: Path, edit) -> Path:
     d = shutil.copytree(run, ws / "ck")
     (d / "meta.json").write_text(json.dumps(edit(json.loads((d / "meta.json").read_text()))))
     return d
+
+
+def _mine(ws: Path, name: str) -> Path:
+    ws.mkdir(exist_ok=True)
+    (ws / name).write_text("the user's own file\n")
+    return ws / name
 
 
 def _fifo(path: Path) -> Path:
@@ -528,6 +570,18 @@ def test_predict_reads_the_force_columns_for_the_human_branch(tmp_path):
     want = load_predictor(HUMAN).most_likely(pos.astype(np.float32), force.astype(np.float32))
     with np.load(tmp_path / "p.npz") as z:
         np.testing.assert_array_equal(z["most_likely"], want)
+
+
+def test_force_replaces_an_existing_output_file(run, tmp_path):
+    """The neighbour of "... onto an existing --out": with --force the prediction replaces the file."""
+    out = _mine(tmp_path, "p.npz")
+    hist = _history(tmp_path, np.linspace([0.3, 0.2, 0.1], [0.4, 0.2, 0.1], 10))
+    cli.main(_predict(run, hist, "--out", out, "--force"))
+    with np.load(out) as z:
+        np.testing.assert_array_equal(
+            z["most_likely"],
+            load_predictor(run).most_likely(np.loadtxt(hist, delimiter=",", skiprows=1).astype(np.float32)),
+        )
 
 
 def test_restart_in_a_run_folder_deletes_only_what_the_run_wrote(data, run, tmp_path):
@@ -687,7 +741,7 @@ def _leaves(tree):
 def _state_target(ds, meta):
     fns = train.registry.build("dtrt", TINY, ds.stats, 8, 12, ds.dt)
     tx = train.make_optimizer(C.from_dict(C.TrainConfig, meta["train_config"]), meta["total_steps"])
-    return train.init_state(fns.init(jax.random.key(0), predictor.dummy_history(8, 0)), tx)
+    return train.init_state(jax.jit(fns.init)(jax.random.key(0), predictor.dummy_history(8, 0)), tx)
 
 
 @pytest.mark.parametrize(

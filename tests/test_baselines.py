@@ -55,11 +55,21 @@ def models(ds):
     out = {}
     for name in NAMES:
         fns = registry.build(name, TINY[name], d.stats, 8, 12, d.dt)
-        out[name] = (fns, fns.init(jax.random.key(1), w), w)
+        out[name] = (fns, jax.jit(fns.init)(jax.random.key(1), w), w)
     return out
 
 
 _ml = {name: None for name in NAMES}
+
+
+_samplers = {}
+
+
+def _sample(name, fns):
+    # One compiled sampler per model (n is static), shared by the tests.
+    if name not in _samplers:
+        _samplers[name] = jax.jit(fns.sample, static_argnums=3)
+    return _samplers[name]
 
 
 def _most_likely(name, fns):
@@ -78,7 +88,7 @@ def test_shapes_and_loss(models, name):
     assert np.isfinite(loss) and "loss" in m and np.isclose(m["loss"], loss)
     if name == "rt":
         assert fns.probabilistic
-        s = fns.sample(params, w.history(), jax.random.key(3), 5)
+        s = _sample(name, fns)(params, w.history(), jax.random.key(3), 5)
         assert s.shape == (16, 5, 12, 3) and np.all(np.isfinite(s))
         assert set(m) >= {"nll", "kl", "mutual_info_p", "mse", "w_kl"}
     else:
@@ -99,7 +109,8 @@ def test_predictions_read_only_the_history(models, name):
     assert np.max(np.abs(ml(params, w) - ml(params, other_past))) > 1e-6
     if fns.sample is not None:
         key = jax.random.key(5)
-        np.testing.assert_array_equal(fns.sample(params, w, key, 3), fns.sample(params, other_future, key, 3))
+        sample = _sample(name, fns)
+        np.testing.assert_array_equal(sample(params, w, key, 3), sample(params, other_future, key, 3))
 
 
 def test_traj_transformer_decoder_is_causal(models):
@@ -214,7 +225,7 @@ def test_rt_most_likely_is_the_argmax_class_mean(models, ds):
     ml = _most_likely("rt", fns)(params, w.history())
     np.testing.assert_allclose(ml, np.asarray(means)[np.arange(16), best], atol=1e-6)
     # Samples are draws around the class means, not copies of them.
-    s = fns.sample(params, w.history(), jax.random.key(7), 8)
+    s = _sample("rt", fns)(params, w.history(), jax.random.key(7), 8)
     assert np.std(np.asarray(s), axis=1).mean() > 0
 
 

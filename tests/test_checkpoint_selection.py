@@ -87,7 +87,7 @@ def scripted(ds, tmp_path_factory):
 
 def _target(ds):
     fns = train.registry.build("dtrt", TINY, ds.stats, 8, 12, ds.dt)
-    return fns.init(jax.random.key(0), predictor.dummy_history(8, 0))
+    return jax.jit(fns.init)(jax.random.key(0), predictor.dummy_history(8, 0))
 
 
 def _entries_on_disk(directory):

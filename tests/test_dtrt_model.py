@@ -42,7 +42,7 @@ def model(ds):
     fns = registry.build("dtrt", TINY, ds.stats, 8, 12, ds.dt)
     w = windows.epoch_windows(ds.train, jax.random.key(0), 0, ds.cfg, ds.dt)
     w = jax.tree.map(lambda x: x[:32], w)
-    params = fns.init(jax.random.key(1), w)
+    params = jax.jit(fns.init)(jax.random.key(1), w)
     return fns, params, w
 
 
@@ -117,13 +117,14 @@ def test_decoder_is_causal(ds, model):
     module = transformer_cvae.TransformerCVAE(TINY.branch, 8, 12)
     from dtrt_jax.models import base
 
+    apply = jax.jit(module.apply, static_argnames="method")  # one program per method, every query the same
     x = base.standardised_features(w.history(), ds.stats)[:4]
-    memory, (mu, _) = module.apply(params, x, method=module.encode_past)
-    q = module.apply(params, mu, x, method=module.decoder_queries)
-    out = module.apply(params, q, memory, method=module.decode_tokens)
+    memory, (mu, _) = apply(params, x, method=module.encode_past)
+    q = apply(params, mu, x, method=module.decoder_queries)
+    out = apply(params, q, memory, method=module.decode_tokens)
     for k in (0, 5, 11):
         q2 = q.at[:, k].add(jax.random.normal(jax.random.key(k), q[:, k].shape))
-        out2 = module.apply(params, q2, memory, method=module.decode_tokens)
+        out2 = apply(params, q2, memory, method=module.decode_tokens)
         np.testing.assert_array_equal(out2[:, :k], out[:, :k])
         assert np.abs(np.asarray(out2[:, k] - out[:, k])).max() > 1e-4
 
@@ -155,9 +156,10 @@ def test_prediction_never_evaluates_the_future_encoder(model):
     nan_params = jax.tree.unflatten(
         treedef, [jnp.full_like(x, jnp.nan) if f else x for x, f in zip(leaves, is_future, strict=True)]
     )
-    np.testing.assert_array_equal(fns.most_likely(nan_params, h), fns.most_likely(params, h))
+    most_likely = jax.jit(fns.most_likely)
+    np.testing.assert_array_equal(most_likely(nan_params, h), most_likely(params, h))
     # ...whereas the training loss does read them.
-    assert not np.isfinite(fns.loss(nan_params, w, jax.random.key(0), 0)[0])
+    assert not np.isfinite(jax.jit(fns.loss)(nan_params, w, jax.random.key(0), 0)[0])
 
 
 def _used_vars(jaxpr):
@@ -174,23 +176,23 @@ def test_prediction_ignores_future_fields(model):
     h = w.history()
     assert not hasattr(h, "fut_pos")
     w2 = w._replace(fut_pos=w.fut_pos + 1.0, fut_vel=w.fut_vel * 3)
-    np.testing.assert_array_equal(fns.most_likely(params, w2.history()), fns.most_likely(params, h))
+    most_likely = jax.jit(fns.most_likely)
+    np.testing.assert_array_equal(most_likely(params, w2.history()), most_likely(params, h))
 
 
 def test_samples_differ_with_z(ds, model):
     fns, params, w = model
-    s = fns.sample(params, w.history(), jax.random.key(5), 8)
+    s = jax.jit(fns.sample, static_argnums=3)(params, w.history(), jax.random.key(5), 8)
     assert np.asarray(s.std(axis=1)).mean() > 0
     # Different Z with the mixture mode (no GMM noise): the decoder really depends on Z.
     from dtrt_jax.models import base, gmm
 
     module = transformer_cvae.TransformerCVAE(TINY.branch, 8, 12)
+    apply = jax.jit(module.apply, static_argnames="method")
     x = base.standardised_features(w.history(), ds.stats)
-    memory, (mu, _) = module.apply(params, x, method=module.encode_past)
+    memory, (mu, _) = apply(params, x, method=module.encode_past)
     outs = [
-        gmm.heaviest_mean(
-            gmm.from_raw(module.apply(params, mu + d, x, memory, method=module.decode), 2, 3, "diag")
-        )
+        gmm.heaviest_mean(gmm.from_raw(apply(params, mu + d, x, memory, method=module.decode), 2, 3, "diag"))
         for d in (0.0, 2.0)
     ]
     assert np.abs(np.asarray(outs[0] - outs[1])).max() > 1e-3
@@ -198,10 +200,11 @@ def test_samples_differ_with_z(ds, model):
 
 def test_loss_gradients_finite_and_kl_annealed(model):
     fns, params, w = model
-    g = jax.grad(lambda p: fns.loss(p, w, jax.random.key(0), 5)[0])(params)
+    g = jax.jit(jax.grad(lambda p: fns.loss(p, w, jax.random.key(0), 5)[0]))(params)
     assert all(np.all(np.isfinite(x)) for x in jax.tree.leaves(g))
-    _, m0 = fns.loss(params, w, jax.random.key(0), 0)
-    _, m1 = fns.loss(params, w, jax.random.key(0), 1000)
+    loss = jax.jit(fns.loss)  # the step is traced: one program for both
+    _, m0 = loss(params, w, jax.random.key(0), 0)
+    _, m1 = loss(params, w, jax.random.key(0), 1000)
     assert float(m0["w_kl"]) == 0.0 and float(m1["w_kl"]) == TINY.branch.w_kl
 
 
@@ -211,7 +214,7 @@ def test_free_bits_floor(ds, model):
     for floor in (0.0, 1e6):
         cfg = dataclasses.replace(TINY, branch=dataclasses.replace(TINY.branch, free_bits=floor))
         fns = registry.build("dtrt", cfg, ds.stats, 8, 12, ds.dt)
-        loss, m = fns.loss(params, w, jax.random.key(0), 10_000)
+        loss, m = jax.jit(fns.loss)(params, w, jax.random.key(0), 10_000)
         np.testing.assert_allclose(loss, m["nll"] + cfg.branch.w_kl * max(float(m["kl"]), floor), rtol=1e-6)
     kl = transformer_cvae.kl_diag_gaussians
     mu = jnp.ones((2, 4))
@@ -231,14 +234,14 @@ def test_robot_branch_ignores_force_and_human_branch_needs_it(ds):
     robot = dtrt.make_model(TINY, stats, 8, 12, ds.dt)
     w = jax.tree.map(lambda x: x[:4], ds.test)
     w = w._replace(past_extra=jnp.ones((4, 8, 3)))
-    p = robot.init(jax.random.key(0), w)
+    p = jax.jit(robot.init)(jax.random.key(0), w)
     w2 = w._replace(past_extra=-5 * jnp.ones((4, 8, 3)))
-    np.testing.assert_array_equal(robot.most_likely(p, w.history()), robot.most_likely(p, w2.history()))
+    robot_ml = jax.jit(robot.most_likely)
+    np.testing.assert_array_equal(robot_ml(p, w.history()), robot_ml(p, w2.history()))
     human = dtrt.make_model(dataclasses.replace(TINY, role="human"), stats, 8, 12, ds.dt)
-    ph = human.init(jax.random.key(0), w)
-    assert (
-        np.abs(np.asarray(human.most_likely(ph, w.history()) - human.most_likely(ph, w2.history()))).max() > 0
-    )
+    ph = jax.jit(human.init)(jax.random.key(0), w)
+    human_ml = jax.jit(human.most_likely)
+    assert np.abs(np.asarray(human_ml(ph, w.history()) - human_ml(ph, w2.history()))).max() > 0
     with pytest.raises(ValueError, match="needs force channels"):
         dtrt.make_model(dataclasses.replace(TINY, role="human"), ds.stats, 8, 12, ds.dt)
     with pytest.raises(ValueError, match="role"):

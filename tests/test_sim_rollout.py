@@ -279,10 +279,13 @@ def test_forward_mode_derivative_through_physics_matches_finite_differences():
     np.testing.assert_allclose(tangent, fd, rtol=0.05)
 
 
+@pytest.mark.slow
 def test_reverse_mode_gradient_through_the_compiled_loop_is_finite_and_matches_finite_differences():
     """jit(grad) of the final error w.r.t. the impedance stiffness through 0.3 s of controller + IK + MJX
     physics vs central differences. Stepping with mjx.step itself, the compiled gradient was NaN from 0.06 s
-    on (finite op by op); the loop now steps with `sim.mjx_step`."""
+    on (finite op by op); the loop now steps with `sim.mjx_step`. Slow (about 3 min of compiles on a 2-core
+    CPU); the default suite checks the step's reverse pass in float64
+    (`test_sim_crosscheck.py::test_own_step_gradient_...`) and the estimator's and DCGT's gradients."""
     cfg = dataclasses.replace(CFG, duration=0.3, record_series=False)
     sim = episode.make_simulator(cfg, imp_ctrl.impedance_controller(DT))
     key = jax.random.key(3)

@@ -45,7 +45,7 @@ def _state_leaves(directory, ds):
     meta = checkpoint.read_meta(directory)
     tx = train.make_optimizer(TC, meta["total_steps"])
     example = predictor.dummy_history(8, 0)
-    target = train.init_state(fns.init(jax.random.key(0), example), tx)
+    target = train.init_state(jax.jit(fns.init)(jax.random.key(0), example), tx)
     state, _ = checkpoint.restore_state(directory, target)
     return [np.asarray(x) for x in jax.tree.leaves(state)]
 
