@@ -340,13 +340,9 @@ def _dcgt_given(cmd) -> str:
     for f in dataclasses.fields(cmd.dcgt):
         v = getattr(cmd.dcgt, f.name)
         if v != getattr(default, f.name):
-            shown = " ".join(f"{x:g}" for x in v) if isinstance(v, tuple) else f"{v:g}" if _is_num(v) else v
+            shown = " ".join(f"{x:g}" for x in v) if isinstance(v, tuple) else f"{v:g}" if C.is_real(v) else v
             given.append(f"{_flag(cmd, ('dcgt',), f.name)} {shown}")
     return "the DCGT parameters " + (" ".join(given) if given else "(the defaults)")
-
-
-def _is_num(v) -> bool:
-    return isinstance(v, int | float) and not isinstance(v, bool)
 
 
 def _dcgt_caption(cfg: C.DCGTConfig) -> str:
@@ -993,8 +989,7 @@ _PATHS: dict[type, dict] = {
         "inputs": ("data",),
         "dirs": ("out", "ship"),
         "files": ("results",),
-        "runs": lambda c: [c.out / r for r in c.runs],
-        "run_folders": lambda c: [(c.out, _phrc_runs())],
+        "run_folders": lambda c: [(c.out, _phrc_runs())],  # each of its runs is checked as a run dir
     },
 }
 
@@ -1011,10 +1006,13 @@ def _refuse_replacing(path: Path, kind: str, flag: str, writes: tuple[str, ...])
     if kind == "file" and path.exists():
         raise ValueError(f"{flag} {path}: exists; pass --force to replace it")
     if kind == "dir" and path.is_dir():
+        from dtrt_jax.fileio import names_shown
+
         there = sorted({f.name for pattern in writes for f in path.glob(pattern)})
         if there:
-            shown = ", ".join(there[:3]) + (f" and {len(there) - 3} more" if len(there) > 3 else "")
-            raise ValueError(f"{flag} {path}: already holds {shown}; pass --force to replace them")
+            raise ValueError(
+                f"{flag} {path}: already holds {names_shown(there, 3)}; pass --force to replace them"
+            )
 
 
 def _check_paths(cmd) -> None:

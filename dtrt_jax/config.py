@@ -155,7 +155,8 @@ def _is_int(x) -> bool:
     return isinstance(x, numbers.Integral) and not isinstance(x, bool)
 
 
-def _is_real(x) -> bool:
+def is_real(x) -> bool:
+    """A real number (int, float, numpy scalar), not a bool."""
     return isinstance(x, numbers.Real) and not isinstance(x, bool)
 
 
@@ -188,7 +189,7 @@ def _check_scalar(obj, name: str, kind: str, v: Any, whole: Any) -> None:
     problem = None
     if kind == "int" and not _is_int(v):
         problem = "an integer"
-    elif kind == "float" and not (_is_real(v) and math.isfinite(v)):
+    elif kind == "float" and not (is_real(v) and math.isfinite(v)):
         problem = "a finite number"
     elif kind == "bool" and not isinstance(v, bool):
         problem = "true or false"

@@ -56,6 +56,13 @@ def write_text(path: str | os.PathLike, text: str) -> Path:
     return Path(path)
 
 
+def names_shown(names, limit: int) -> str:
+    """The first ``limit`` of ``names`` joined by commas, then "and N more" for the rest (error messages)."""
+    names = list(names)
+    rest = len(names) - limit
+    return ", ".join(names[:limit]) + (f" and {rest} more" if rest > 0 else "")
+
+
 def check_output(path: str | os.PathLike, kind: str = "file", inputs=(), what: str = "") -> Path:
     """Refuse, before any work, an output path that could not be written or would destroy something.
 

@@ -102,6 +102,10 @@ def _train(data, out, *more) -> list[str]:
     return ["train", "--data", str(data), "--out", str(out), *more]
 
 
+def _phrc_train(data, out, *more) -> list[str]:
+    return ["phrc", "train", "--data", str(data), "--out", str(out), *map(str, more)]
+
+
 def _predict(ck, history, *more) -> list[str]:
     return ["predict", "--checkpoint", str(ck), "--history", str(history), *map(str, more)]
 
@@ -405,31 +409,11 @@ CASES = {
     },
     # B.9: dtrt phrc train refuses a folder of the user's files, as dtrt train does
     "phrc train into a user folder": lambda ws, e: (
-        [
-            "phrc",
-            "train",
-            "--data",
-            str(_recording(ws)),
-            "--out",
-            str(_user_folder(ws)),
-            "--results",
-            str(ws / "p.json"),
-            "--runs",
-            "robot",
-        ],
+        _phrc_train(_recording(ws), _user_folder(ws), "--results", ws / "p.json", "--runs", "robot"),
         ["mine", "not empty", "robot/", "log.jsonl"],
     ),
     "phrc train into a file": lambda ws, e: (
-        [
-            "phrc",
-            "train",
-            "--data",
-            str(_recording(ws)),
-            "--out",
-            str(shutil.copy(e["data"], ws / "d.npz")),
-            "--results",
-            str(ws / "p.json"),
-        ],
+        _phrc_train(_recording(ws), shutil.copy(e["data"], ws / "d.npz"), "--results", ws / "p.json"),
         ["--out", "d.npz", "is a file"],
     ),
     # an existing output file is replaced only with --force (every command that writes files by name)

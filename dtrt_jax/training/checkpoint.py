@@ -34,7 +34,7 @@ from typing import Any
 import jax
 import numpy as np
 
-from dtrt_jax.fileio import write_text
+from dtrt_jax.fileio import names_shown, write_text
 
 FORMAT = "dtrt_jax-checkpoint"
 VERSION = 1
@@ -264,9 +264,9 @@ def check_run_folder(directory: str | os.PathLike, names: tuple[str, ...]) -> No
         return
     other = sorted(p.name for p in d.iterdir() if p.name not in names)
     if other:
-        shown = ", ".join(other[:5]) + (f" and {len(other) - 5} more" if len(other) > 5 else "")
         raise CheckpointError(
-            f"{d}: is not empty and holds other things than the runs {'/, '.join(names)}/ ({shown}); refusing "
+            f"{d}: is not empty and holds other things than the runs {'/, '.join(names)}/ "
+            f"({names_shown(other, 5)}); refusing "
             "to write runs among other files: use a new or empty directory"
         )
     for name in names:
