@@ -85,8 +85,10 @@ def run_demo(
         ds = evaluate.dataset_from_file(ts, C.from_dict(C.WindowConfig, meta["window_config"]))
         idx = np.linspace(0, ds.test.n - 1, 6).astype(int)
         w = jax.tree.map(lambda x: x[idx], ds.test)
-        ml = np.asarray(fns.most_likely(params, w.history()))
-        samples = np.asarray(fns.sample(params, w.history(), jax.random.key(0), 20))
+        ml = np.asarray(jax.jit(fns.most_likely)(params, w.history()))
+        samples = np.asarray(
+            jax.jit(fns.sample, static_argnums=3)(params, w.history(), jax.random.key(0), 20)
+        )
         plots.plot_prediction_grid(w, ml, samples, out / "predictions.png", title="DTRT on demo test windows")
     else:
         console.print(f"[bold]3/5[/] no shipped checkpoint at {ck}: skipping the model evaluation")

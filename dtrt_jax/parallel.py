@@ -4,7 +4,8 @@ parameters and optimiser state replicated; the same code on one device (a mesh o
 A leaf module like ``fileio``: it imports nothing else from the package, so ``training/`` and ``sim/`` can
 both build on it.
 
-How the work is split. Every batched function of the package is ``jit(vmap(f))`` or a jit'd step whose
+How the work is split. Every batched function of the package is ``jit(vmap(f))`` (for MJX episodes
+:func:`batch_map`, which is ``vmap`` off the CPU) or a jit'd step whose
 arrays carry the batch on one axis. That axis gets ``NamedSharding(mesh, P(..., "data"))``, everything else
 ``NamedSharding(mesh, P())`` (replicated).
 - Training (``training/train.py``): jit with these in/out shardings; XLA's SPMD partitioner runs each
@@ -207,6 +208,45 @@ def gather(tree: Any) -> Any:
         return np.asarray(x)
 
     return jax.tree.map(one, tree)
+
+
+def batch_map(fn: Callable, in_axes: Any = 0, platform: str | None = None) -> Callable:
+    """``fn`` over a leading batch axis, as ``jax.vmap(fn, in_axes)``: the same outputs (batch first) and the
+    same ``in_axes`` (an int or None per argument, or a pytree prefix of it with 0 / None leaves).
+
+    On accelerators (and whenever ``platform`` is not "cpu") it is ``jax.vmap``. On the CPU it is
+    ``jax.lax.map``: one item after another through the unbatched program. XLA's CPU backend runs the
+    batched physics far slower than the unbatched one: ``jax.vmap`` over the MJX step costs ~30x the
+    unbatched step per item even at batch 1 (batched small linear solves and gathers), so on the CPU a
+    sequential map is the fast way to run several episodes. The platform is read when ``fn`` is traced
+    (``jax.default_backend()`` unless ``platform`` is given). Gradients flow through both forms.
+    """
+
+    def mapped(*args):
+        where = platform or jax.default_backend()
+        if where != "cpu":
+            return jax.vmap(fn, in_axes=in_axes)(*args)
+        axes = in_axes if isinstance(in_axes, (tuple, list)) else (in_axes,) * len(args)
+        if len(axes) != len(args):
+            raise TypeError(f"batch_map: {len(args)} arguments, {len(axes)} in_axes")
+        is_axis = lambda a: a is None or isinstance(a, int)  # noqa: E731
+        flat_axes, tree = jax.tree.flatten(tuple(axes), is_leaf=is_axis)
+        parts = tree.flatten_up_to(tuple(args))
+        bad = [a for a in flat_axes if a not in (None, 0)]
+        if bad:
+            raise ValueError(f"batch_map: in_axes leaves must be 0 or None on the CPU path, got {bad}")
+        mapped_parts = [p for p, a in zip(parts, flat_axes, strict=True) if a == 0]
+        if not mapped_parts:
+            raise ValueError("batch_map: no argument is mapped (every in_axes entry is None)")
+
+        def one(xs):
+            it = iter(xs)
+            full = [next(it) if a == 0 else p for p, a in zip(parts, flat_axes, strict=True)]
+            return fn(*tree.unflatten(full))
+
+        return jax.lax.map(one, mapped_parts)
+
+    return mapped
 
 
 def sharded_jit(

@@ -40,7 +40,7 @@ from mujoco import mjx
 from mujoco import rollout as mj_rollout
 
 from dtrt_jax import config as C
-from dtrt_jax import resumable
+from dtrt_jax import parallel, resumable
 from dtrt_jax.control import impedance
 from dtrt_jax.controllers import dtrt, predictor_hook
 from dtrt_jax.controllers.impedance import impedance_controller
@@ -154,7 +154,7 @@ def _closed_loop_args(b: int, seed: int):
 
 def mjx_closed_loop(cfg, controller, params, b: int, seed: int = 0) -> dict:
     sim = episode.make_simulator(cfg, controller)
-    run = jax.jit(jax.vmap(sim.rollout, in_axes=(0, None, 0, 0)))  # as `sim.runner.make_runner`'s MJX batch
+    run = jax.jit(parallel.batch_map(sim.rollout, in_axes=(0, None, 0, 0)))  # as `sim.runner.make_runner`
     args = _closed_loop_args(b, seed)
     t0 = time.perf_counter()
     c = run.lower(args[0], params, args[1], args[2]).compile()

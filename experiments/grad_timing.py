@@ -1,5 +1,5 @@
 """The time of dW/dα through the whole closed loop (DTRT's forecasts, κ, the DCGT gains, the admittance step,
-the IK, MJX physics) on many scenes at once: one compiled ``vmap(value_and_grad)`` over the scenes
+the IK, MJX physics) on many scenes at once: one compiled ``batch_map(value_and_grad)`` over the scenes
 (`phrc.tuning.per_scene_gradient`), its compile and its run timed separately, and the per-scene gradients of
 the first scenes set beside those of a stored check (`experiments/differentiable_alpha.py`'s
 ``check_<α>.npz``, made on the CPU) when the world and the scenes are the same.
@@ -62,7 +62,7 @@ def run(cfg: Config) -> dict:
     t_run = time.perf_counter() - t0
     w, g = np.asarray(w, np.float64), np.asarray(g, np.float64)
     report = {
-        "what": "dW/dalpha through the closed loop, one vmap(value_and_grad) over the scenes",
+        "what": "dW/dalpha through the closed loop, one batch_map(value_and_grad) over the scenes",
         "config": dataclasses.asdict(cfg),
         "device": str(jax.devices()[0].device_kind),
         "compile_s": t_compile,

@@ -8,7 +8,8 @@ and yields to the measured human force with a damping ``damping`` N s/m,
 
     x_cmd = x_cmd_prev + Δt (v_goal + f_h / D),
 
-and runs ``n`` episodes at once with ``jax.vmap`` (one compiled program; on a GPU use thousands).
+and runs ``n`` episodes in one compiled program (``parallel.batch_map``: vmap on a GPU, use thousands
+there; one after another on the CPU).
 
     python experiments/own_controller.py                     # 4 avoid episodes of 6 s on the CPU
     python experiments/own_controller.py --n 1024 --duration 10   # on a GPU
@@ -25,6 +26,7 @@ import numpy as np
 import tyro
 
 from dtrt_jax import config as C
+from dtrt_jax import parallel
 from dtrt_jax.fileio import enable_compilation_cache
 from dtrt_jax.sim import episode, scene
 
@@ -68,7 +70,9 @@ def run(cfg: Config) -> dict:
 
     keys = jax.random.split(jax.random.key(cfg.seed), cfg.n)
     t0 = time.perf_counter()
-    out = jax.tree.map(np.asarray, jax.jit(jax.vmap(one))(keys))
+    out = jax.tree.map(
+        np.asarray, jax.jit(parallel.batch_map(one))(keys)
+    )  # vmap on a GPU, lax.map on the CPU
     return {"outcome": out, "seconds": time.perf_counter() - t0}
 
 

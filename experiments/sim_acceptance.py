@@ -30,6 +30,7 @@ import numpy as np
 import tyro
 
 from dtrt_jax import config as C
+from dtrt_jax import parallel
 from dtrt_jax.control import impedance
 from dtrt_jax.controllers.impedance import impedance_controller
 from dtrt_jax.fileio import enable_compilation_cache, write_text
@@ -126,9 +127,7 @@ def run(args: Config) -> dict:
     cfg = C.SimConfig(duration=args.duration, record_series=False)
     imp = C.ImpedanceConfig()
     sim = episode.make_simulator(cfg, impedance_controller(1.0 / cfg.control_hz))
-    batched = jax.jit(
-        jax.vmap(sim.rollout, in_axes=(0, None, 0, 0))
-    )  # as `sim.runner.make_runner`'s MJX batch
+    batched = jax.jit(parallel.batch_map(sim.rollout, in_axes=(0, None, 0, 0)))  # as `sim.runner.make_runner`
     n = args.n
     scene_keys = jax.random.split(jax.random.key(args.seed), n)
     keys = jnp.concatenate([scene_keys, scene_keys])  # same scene and noise with and without the human

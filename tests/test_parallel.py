@@ -15,6 +15,7 @@ import sys
 from pathlib import Path
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -300,3 +301,28 @@ def test_two_processes_form_one_mesh(step, sweep, tmp_path):
         if k.startswith("ref"):
             scale = np.abs(ref).max() + 1e-30
             np.testing.assert_allclose(got["got" + k[3:]], ref, rtol=1e-5, atol=1e-6 * scale, err_msg=k)
+
+
+@pytest.mark.parametrize("platform", ["cpu", "gpu"])  # lax.map / vmap (the "gpu" form runs on any device)
+def test_batch_map_equals_a_python_loop(platform):
+    """`parallel.batch_map` with pytree-prefix in_axes (a shared leaf inside a mapped argument, a shared
+    argument) against a loop over the items; its gradient flows through both forms."""
+    rng = np.random.default_rng(0)
+    tree = {"a": rng.normal(size=(4, 3)), "b": rng.normal(size=(3,))}  # a mapped, b shared
+    x, scale = rng.normal(size=(4, 2)), 1.5
+
+    def f(t, x, s):
+        return jnp.tanh(t["a"] * s).sum() * x + t["b"].sum(), t["a"][:2] @ x
+
+    got = jax.jit(parallel.batch_map(f, in_axes=({"a": 0, "b": None}, 0, None), platform=platform))(
+        tree, x, scale
+    )
+    for i in range(4):
+        want = f({"a": tree["a"][i], "b": tree["b"]}, x[i], scale)
+        for g, w in zip(got, want, strict=True):
+            np.testing.assert_allclose(g[i], w, rtol=1e-6)
+    loss = lambda s: parallel.batch_map(f, ({"a": 0, "b": None}, 0, None), platform)(tree, x, s)[0].sum()  # noqa: E731
+    fd = (loss(scale + 1e-3) - loss(scale - 1e-3)) / 2e-3
+    np.testing.assert_allclose(jax.grad(loss)(scale), fd, rtol=1e-3)
+    with pytest.raises(ValueError, match="no argument is mapped"):
+        parallel.batch_map(f, (None, None, None), "cpu")(tree, x, scale)

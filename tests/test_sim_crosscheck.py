@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from mujoco import mjx
 
+from dtrt_jax import parallel
 from dtrt_jax.sim import mjx_step, ur5
 
 N_STEPS = 500  # 1 s at 500 Hz
@@ -85,7 +86,7 @@ def test_mjx_matches_c_mujoco_float64(x64):
         return jax.lax.scan(body, d, ctrl)[1]
 
     stacked = [jnp.asarray(np.stack(x)) for x in zip(*batch, strict=True)]
-    got, own, dsens = (np.asarray(x) for x in jax.jit(jax.vmap(run))(*stacked))
+    got, own, dsens = (np.asarray(x) for x in jax.jit(parallel.batch_map(run))(*stacked))
     assert got.dtype == np.float64
     for b, (want, _, _) in enumerate(ref):
         if b < 2:  # the free episodes move substantially, so agreement is not trivial

@@ -118,6 +118,34 @@ def test_encoder_quantisation_and_filtered_velocity():
     np.testing.assert_array_equal(obs.xd, sen.xd_true)
 
 
+def test_measured_position_carries_the_joint_angles_derivative():
+    """The quantised reading is differentiable straight through: d x_meas / d q (jax.jacfwd through
+    `observe`) equals the central difference of the *quantised* reading over h = 2000 encoder steps (where
+    the staircase averages out: error ≤ step / h per angle, plus float32 rounding), and the Jacobian of the
+    exact kinematics. Without it (round's derivative, 0) dW/dα through the loop misses all feedback."""
+    from dtrt_jax.sim import ur5
+
+    w = episode.make_world(dataclasses.replace(CFG, duration=0.1))
+    step = 2 * np.pi / CFG.sensor.encoder_counts
+    q0 = jnp.asarray(np.asarray(ur5.Q_SEED) + 0.1, jnp.float32)
+
+    def x_meas(q):
+        return episode.observe(
+            w, _sensed(q, jnp.zeros(6, jnp.float32)), 0.0, jnp.zeros(3), jax.random.key(0)
+        )[0].x
+
+    jac = np.asarray(jax.jit(jax.jacfwd(x_meas))(q0))
+    h = 2000 * step
+    f = jax.jit(x_meas)
+    fd = np.stack(
+        [(np.asarray(f(q0 + h * e), np.float64) - np.asarray(f(q0 - h * e))) / (2 * h) for e in np.eye(6)], 1
+    )
+    exact = np.asarray(ur5.fk_jacobian(q0)[2][:3])
+    assert np.abs(jac).max() > 0.1
+    np.testing.assert_allclose(jac, exact, rtol=0, atol=1e-5)
+    np.testing.assert_allclose(jac, fd, rtol=0, atol=2e-3)
+
+
 @pytest.fixture(scope="module")
 def guided():
     """An avoid scene and a kinematic handle that lags the human's hand target by 30% each tick."""

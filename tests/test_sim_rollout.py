@@ -2,8 +2,8 @@
 outcome bookkeeping against the recorded series and against the C MuJoCo runner, and the 50 Hz predictor
 hook.
 
-One compiled batch of three 8 s episodes is shared by the module (MJX runs ~100-1000 steps/s on a 2-core
-CPU): the avoid scene of episode key `KEY` with and without the human (from the key, as `episode.initial`
+One compiled program of three 8 s episodes is shared by the module (`parallel.batch_map`: one after another
+on the CPU): the avoid scene of episode key `KEY` with and without the human (from the key, as `episode.initial`
 makes it, so the C MuJoCo runner can run the same episodes), and one free episode without sensor bias.
 """
 
@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from dtrt_jax import config as C
-from dtrt_jax import metrics
+from dtrt_jax import metrics, parallel
 from dtrt_jax.control import impedance
 from dtrt_jax.controllers import impedance as imp_ctrl
 from dtrt_jax.controllers import predictor_hook
@@ -49,7 +49,7 @@ def run():
     )
     free_start = jax.jit(episode.start_of_scene)(free, jax.random.split(k_noise, 3)[2])
     starts = jax.tree.map(lambda a, b: jnp.concatenate([a, b[None]]), avoid_alone, free_start)
-    ep = jax.jit(jax.vmap(sim.simulate, in_axes=(0, None)))(starts, PARAMS)
+    ep = jax.jit(parallel.batch_map(sim.simulate, in_axes=(0, None)))(starts, PARAMS)  # lax.map on the CPU
     return jax.tree.map(np.asarray, ep)
 
 

@@ -2,7 +2,7 @@
 
 A setting is (α, κ_max, κ_fixed): the slope of κ(‖f_h‖), its smooth bound, or a fixed role (κ_fixed not None,
 α and κ_max then unused). Every setting is a `control.dcgt.DCGTParams` whose leaves are traced, so S settings
-× m scenes run as **one** batched program: ``jit(vmap(rollout))`` over S·m episodes with the DCGT leaves
+× m scenes run as **one** batched program: ``jit(batch_map(rollout))`` over S·m episodes with the DCGT leaves
 carrying the episode axis (MJX physics), or the C MuJoCo runner with the controller vmapped the same way
 (`sim.runner.make_runner(params_axes=...)`). The scenes are the same for every setting (episode keys
 ``fold_in(key(seed), i)``, as `phrc.evaluate.scene_keys`), so settings differ only by their role allocation.
@@ -81,7 +81,7 @@ def with_dcgt(params, dcgt: DCGTParams):
 
 def make_runner(sim_cfg: C.SimConfig, method: Method, backend: str) -> Callable:
     """``run(keys (B,), dcgt (B, ...)) -> numpy Episode``: avoid episodes, episode b with DCGT parameters
-    ``dcgt[b]``. ``backend``: "mjx" (one ``jit(vmap(rollout))``) or "cpu" (C MuJoCo, the controller vmapped)."""
+    ``dcgt[b]``. ``backend``: "mjx" (one ``jit(batch_map(rollout))``) or "cpu" (C MuJoCo, the controller vmapped)."""
     _, axes = with_dcgt(method.params, jax.tree.map(lambda x: x[None], method.params.dcgt))
     run = E.method_runner(sim_cfg, method, backend, params_axes=axes)
 

@@ -35,6 +35,7 @@ import numpy as np
 import optax
 
 from dtrt_jax import config as C
+from dtrt_jax import parallel
 from dtrt_jax.controllers.registry import Method
 from dtrt_jax.phrc import sweep
 from dtrt_jax.sim import episode, scene
@@ -99,14 +100,14 @@ def _field(values: Callable, field: str) -> Callable:
 
 def per_scene_gradient(values: Callable, field: str = "w") -> Callable:
     """``jit(g)(alpha (), keys (m,)) -> (value (m,), d value / d alpha (m,))`` of one `EpisodeValues`
-    field, per scene (one compiled program: vmap over the scenes of value_and_grad)."""
-    return jax.jit(jax.vmap(jax.value_and_grad(_field(values, field)), in_axes=(None, 0)))
+    field, per scene (one compiled program: value_and_grad mapped over the scenes, `parallel.batch_map`)."""
+    return jax.jit(parallel.batch_map(jax.value_and_grad(_field(values, field)), in_axes=(None, 0)))
 
 
 def stencil_values(values: Callable, field: str = "w") -> Callable:
     """``jit(f)(alphas (A,), keys (m,)) -> (A, m)`` of one field: every α × every scene in one program."""
     one = _field(values, field)
-    return jax.jit(jax.vmap(jax.vmap(one, in_axes=(None, 0)), in_axes=(0, None)))
+    return jax.jit(parallel.batch_map(parallel.batch_map(one, in_axes=(None, 0)), in_axes=(0, None)))
 
 
 def stencil(alpha: float, rel_step: float, n: int) -> np.ndarray:
@@ -190,7 +191,7 @@ def tune(
     opt = optax.adam(cfg.lr)
 
     def mean_objective(u):
-        v = jax.vmap(values, in_axes=(None, 0))(jnp.exp(u), keys)
+        v = parallel.batch_map(values, in_axes=(None, 0))(jnp.exp(u), keys)
         return jnp.mean(v.objective), v
 
     step_fn = jax.jit(jax.value_and_grad(mean_objective, has_aux=True))

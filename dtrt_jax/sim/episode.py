@@ -37,6 +37,7 @@ Episode i with key k_i is the same scene, human and sensor noise in both backend
 from __future__ import annotations
 
 import dataclasses
+import functools
 from collections.abc import Callable
 from typing import Any, NamedTuple
 
@@ -331,6 +332,21 @@ class SensorState(NamedTuple):
     xd_true: Any
 
 
+@functools.partial(jax.custom_jvp, nondiff_argnums=(1,))
+def quantise(q: jax.Array, step: float) -> jax.Array:
+    """``round(q / step) · step``, the encoder's reading of q (rad), with a straight-through derivative:
+    d quantise / dq = 1. ``round`` has derivative 0 wherever it is differentiable, which would cut every
+    gradient that flows through the measured position (dW/dα then misses the controller's feedback
+    entirely); the step (2π / 2^18 rad, ≤ 0.02 mm at the tool) is far below any motion a derivative is
+    taken over, so the reading's derivative is that of the unquantised angle. Values: exactly round()."""
+    return jnp.round(q / step) * step
+
+
+@quantise.defjvp
+def _quantise_jvp(step, primals, tangents):
+    return quantise(primals[0], step), tangents[0]
+
+
 def observe(
     w: World, s: Sensed, t, bias: jax.Array, key: jax.Array, prev: SensorState | None = None
 ) -> tuple[Observation, SensorState]:
@@ -346,8 +362,7 @@ def observe(
     xd_true = jac[:3] @ s.qd
     q = s.q
     if sc.encoder_counts > 0:
-        step = 2.0 * np.pi / sc.encoder_counts
-        q = jnp.round(s.q / step) * step
+        q = quantise(s.q, 2.0 * np.pi / sc.encoder_counts)
         x, _ = ur5.fk(q)
     else:
         x = x_true

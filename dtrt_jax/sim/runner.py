@@ -1,7 +1,8 @@
 """Batched pHRC episodes of a controller on either physics backend: the one runner factory that metrics,
 sweeps, recordings and tuning use.
 
-    run = make_runner(cfg, controller, "mjx")             # MJX on the default device (GPU: thousands at once)
+    run = make_runner(cfg, controller, "mjx")             # MJX on the default device (GPU: thousands at once;
+                                                          # the CPU: one episode after another, `parallel.batch_map`)
     run = make_runner(cfg, controller, "cpu")             # C MuJoCo physics, the controller jit'd for the CPU
     ep = run(keys (B,), params, case (B,), with_human (B,))   # numpy Episode, batch first
     run.simulator.rollout                                  # MJX only: the pure episode (jit / vmap / grad)
@@ -20,6 +21,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
+from dtrt_jax import parallel
 from dtrt_jax.config import SimConfig
 from dtrt_jax.sim import episode as E
 from dtrt_jax.sim import scene
@@ -73,7 +75,7 @@ def make_runner(
         world = E.make_world(cfg, mj_model, options)
         return Runner(cpu.make_driver(world, controller, params_axes), world, backend, None)
     sim = E.make_simulator(cfg, controller, mj_model, options)
-    batched = jax.jit(jax.vmap(sim.rollout, in_axes=(0, params_axes, 0, 0)))
+    batched = jax.jit(parallel.batch_map(sim.rollout, in_axes=(0, params_axes, 0, 0)))  # lax.map on the CPU
 
     def run(keys, params, case, with_human):
         return jax.tree.map(np.asarray, batched(keys, params, case, with_human))

@@ -1,4 +1,4 @@
-"""Episodes and sweeps sharded over devices: the same ``jit(vmap(rollout))`` as `sim.runner.make_runner`, with
+"""Episodes and sweeps sharded over devices: the same ``jit(batch_map(rollout))`` as `sim.runner.make_runner`, with
 the episode axis split over a `dtrt_jax.parallel` mesh (axis "data") and the shared controller params
 replicated. Episodes are independent, so the compiled program has no collectives: each device runs its
 slice, and the outcome of episode i is that of the unsharded batch (same key, same program per episode).
@@ -19,7 +19,6 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
-import jax
 from jax.sharding import Mesh
 
 from dtrt_jax import parallel
@@ -29,10 +28,12 @@ from dtrt_jax.sim.episode import Simulator
 def batched(sim: Simulator, mesh: Mesh) -> Callable:
     """``run(keys (B,), params (shared), case (B,), with_human (B,)) -> Episode (B, ...)``, split over
     ``mesh`` (outputs stay split; ``parallel.gather`` or ``np.asarray`` brings them to the host)."""
-    return parallel.sharded_jit(jax.vmap(sim.rollout, in_axes=(0, None, 0, 0)), mesh, (0, None, 0, 0))
+    return parallel.sharded_jit(
+        parallel.batch_map(sim.rollout, in_axes=(0, None, 0, 0)), mesh, (0, None, 0, 0)
+    )
 
 
 def sweep(sim: Simulator, mesh: Mesh) -> Callable:
     """``run(keys (B,), params (B, ...), case (B,), with_human (B,)) -> Episode (B, ...)``: every episode
     with its own controller params (a sweep over gains, kappa_max, alpha, ...), split over ``mesh``."""
-    return parallel.sharded_jit(jax.vmap(sim.rollout, in_axes=(0, 0, 0, 0)), mesh, (0, 0, 0, 0))
+    return parallel.sharded_jit(parallel.batch_map(sim.rollout, in_axes=(0, 0, 0, 0)), mesh, (0, 0, 0, 0))
