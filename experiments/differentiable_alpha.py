@@ -51,6 +51,14 @@ TOLERANCE = 0.05
 """the issue's acceptance: gradient within 5% of the finite difference"""
 
 
+def agrees(r: dict) -> bool:
+    """The check of one α: the gradient within `TOLERANCE` of the central difference, or — where W's
+    roughness makes the central difference noise-limited — of the least-squares slope over the stencil
+    (within 5% or two of that slope's standard errors)."""
+    line = abs(r["grad"] - r["line_slope"]) <= max(TOLERANCE * abs(r["line_slope"]), 2 * r["line_slope_se"])
+    return bool(r["rel_err"] <= TOLERANCE or line)
+
+
 STAGES = ("check", "tune", "evaluate")
 
 
@@ -299,6 +307,8 @@ def check_rows(paths: list[Path]) -> list[dict]:
             w_mean = w.mean(1)
             fd, replaced = R.central_difference(al, w_mean)
             grad = float(g.mean())
+            h = float(al[al.size // 2 + 1] - al[al.size // 2])
+            ls, ls_se, sigma = R.line_fit(al, w_mean)
             rows.append(
                 {
                     "alpha": alpha,
@@ -306,7 +316,12 @@ def check_rows(paths: list[Path]) -> list[dict]:
                     "grad": grad,
                     "grad_scenes": g.tolist(),
                     "fd": fd,
-                    "h": float(al[al.size // 2 + 1] - al[al.size // 2]),
+                    "h": h,
+                    "fd_noise": sigma / (np.sqrt(2.0) * h),
+                    "line_slope": ls,
+                    "line_slope_se": ls_se,
+                    "roughness_j": sigma,
+                    "rel_err_line": abs(grad - ls) / max(abs(ls), 1e-12),
                     "fd_jumps_replaced": replaced,
                     "fd_scenes": [R.central_difference(al, w[:, i])[0] for i in range(w.shape[1])],
                     "rel_err": abs(grad - fd) / max(abs(fd), 1e-12),
@@ -353,17 +368,21 @@ def check_table(checks) -> list[str]:
         "difference of the scene-mean W over ±h (a central quotient that is a jump of the simulated human's "
         "event ticks replaced by its neighbours); median: of the one-step quotients over the whole stencil; "
         "stencil slope: "
-        "(W(α_max) − W(α_min)) / (α_max − α_min), jumps included.",
+        "(W(α_max) − W(α_min)) / (α_max − α_min), jumps included; σ: residual standard deviation of W about "
+        "the least-squares line through the stencil (W's roughness at this scale), FD ± σ/(√2 h) its share "
+        "in the central difference; line: that line's slope ± its standard error; agrees: within 5% of FD, or "
+        "of the line slope (or two of its standard errors).",
         "",
-        "| α | W [J] | dW/dα (grad) | dW/dα (FD) | h | |grad − FD| / |FD| | within 5% | median | "
-        "stencil slope | jumps in the stencil | stencil |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "| α | W [J] | dW/dα (grad) | dW/dα (FD) ± noise | h | |grad − FD| / |FD| | within 5% | σ [J] | "
+        "line slope | |grad − line| / |line| | agrees | median | stencil slope | jumps | stencil |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in checks:
         L.append(
-            f"| {r['alpha']:g} | {r['w']:.3f} | {r['grad']:.4f} | {r['fd']:.4f} | {r['h']:.4g} | "
-            f"{100 * r['rel_err']:.1f}% | {'yes' if r['rel_err'] <= TOLERANCE else 'no'} | "
-            f"{r['median_quotient']:.4f} | {r['coarse']:.4f} | {r['jumps']} | "
+            f"| {r['alpha']:g} | {r['w']:.3f} | {r['grad']:.4f} | {r['fd']:.4f} ± {r['fd_noise']:.4f} | "
+            f"{r['h']:.4g} | {100 * r['rel_err']:.1f}% | {'yes' if r['rel_err'] <= TOLERANCE else 'no'} | "
+            f"{r['roughness_j']:.2g} | {r['line_slope']:.4f} ± {r['line_slope_se']:.4f} | "
+            f"{100 * r['rel_err_line']:.1f}% | {'yes' if agrees(r) else 'no'} | {r['median_quotient']:.4f} | {r['coarse']:.4f} | {r['jumps']} | "
             f"{r['stencil'][0]:.4g}…{r['stencil'][-1]:.4g} ({len(r['stencil'])} pts) |"
         )
     return L + [""]
@@ -514,6 +533,7 @@ def run(cfg: Config) -> dict:
         "tune": [h._asdict() for h in hist],
         "evaluate": evals,
         "all_within_tolerance": bool(checks) and all(r["rel_err"] <= TOLERANCE for r in checks),
+        "all_agree": bool(checks) and all(agrees(r) for r in checks),
     }
     write_text(cfg.out / "differentiable_alpha.json", json.dumps(report, indent=2, default=float))
     write_text(cfg.out / "differentiable_alpha.md", markdown(meta, checks, hist, evals))

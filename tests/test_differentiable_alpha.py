@@ -56,3 +56,11 @@ def test_the_tuned_alpha_is_the_lowest_objective_step_and_duplicates_are_dropped
     assert labels[-1].startswith("tuned by gradient") and "step 2 of 4" in labels[-1]
     settings, _ = D.eval_settings(args, hist, (1.0, 0.999), (1.0, 0.999))  # the same grid point once
     assert len(settings) == 3
+
+
+def test_a_check_agrees_with_the_central_difference_or_the_stencil_line():
+    base = {"grad": -1.12, "rel_err": 1.27, "line_slope": -1.10, "line_slope_se": 0.06}
+    assert D.agrees(base)  # noise-limited FD, the line within 5%
+    assert not D.agrees({**base, "grad": -0.5})  # far from both
+    assert D.agrees({**base, "grad": -0.5, "rel_err": 0.01})  # the central difference itself
+    assert D.agrees({**base, "grad": -1.21})  # 10% off the line, but within 2 standard errors (0.12)

@@ -80,3 +80,24 @@ def test_tune_refuses_a_nan_gradient():
 
     with pytest.raises(FloatingPointError, match="tuning step 0"):
         R.tune(bad, jax.random.split(jax.random.key(0), 1), 0.3, R.TuneConfig(steps=2))
+
+
+def test_line_fit_recovers_slope_and_roughness_of_a_noisy_line():
+    """200 draws of a line plus white noise of known σ on the stencil: the slopes' mean within 4 standard
+    errors of the truth, their spread and the reported standard error the closed form σ/√Σ(α − ᾱ)², the
+    residual σ that of the noise; an exact line has no residual."""
+    al = R.stencil(0.3, 0.01, 6)
+    rng = np.random.default_rng(1)
+    sigma = 0.004
+    slopes, sigmas = [], []
+    for _ in range(200):
+        w = 5.0 - 1.1 * al + rng.normal(0.0, sigma, al.size)
+        s, se, sg = R.line_fit(al, w)
+        slopes.append(s)
+        sigmas.append(sg)
+        np.testing.assert_allclose(se, sg / np.sqrt(np.sum((al - al.mean()) ** 2)), rtol=1e-12)
+    assert abs(np.mean(slopes) + 1.1) < 4 * np.std(slopes) / np.sqrt(200)
+    np.testing.assert_allclose(np.std(slopes), sigma / np.sqrt(np.sum((al - al.mean()) ** 2)), rtol=0.15)
+    np.testing.assert_allclose(np.sqrt(np.mean(np.square(sigmas))), sigma, rtol=0.1)
+    s, se, sg = R.line_fit(al, 2.0 + 0.5 * al)  # exact line: zero residual
+    assert s == pytest.approx(0.5, rel=1e-9) and sg < 1e-12

@@ -159,6 +159,21 @@ def robust_slope(alphas: np.ndarray, w: np.ndarray) -> float:
     return float(np.median(q))
 
 
+def line_fit(alphas: np.ndarray, w: np.ndarray) -> tuple[float, float, float]:
+    """The least-squares line through w (2n + 1,) over the stencil: (slope, its standard error, the residual
+    standard deviation σ of w about the line, J). σ is W's roughness on the stencil's scale (e.g. the
+    encoder's reading flipping at other ticks when α moves); a central difference over ±h carries
+    σ / (√2 h) of it."""
+    a, v = np.asarray(alphas, np.float64), np.asarray(w, np.float64)
+    if a.ndim != 1 or a.shape != v.shape or a.size < 3:
+        raise ValueError(f"need matching 1-D arrays of >= 3 points, got {a.shape}, {v.shape}")
+    x = a - a.mean()
+    slope = float(np.sum(x * (v - v.mean())) / np.sum(x * x))
+    resid = v - v.mean() - slope * x
+    sigma = float(np.sqrt(np.sum(resid**2) / (a.size - 2)))
+    return slope, sigma / float(np.sqrt(np.sum(x * x))), sigma
+
+
 def central_slope(alphas: np.ndarray, w: np.ndarray) -> float:
     """(w[-1] − w[0]) / (α[-1] − α[0]): the slope over the whole stencil, jumps included."""
     return float((w[-1] - w[0]) / (alphas[-1] - alphas[0]))
