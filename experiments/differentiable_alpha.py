@@ -475,6 +475,10 @@ def plot(checks, tune_hist, sweep_json: Path, path: Path) -> Path:
         ax.plot(al, w, "o", label="W on the stencil")
         ax.plot(al, r["w"] + r["grad"] * (al - r["alpha"]), "r-", label=f"grad {r['grad']:.3f}")
         ax.plot(al, r["w"] + r["fd"] * (al - r["alpha"]), "g--", label=f"FD {r['fd']:.3f}")
+        if "line_slope" in r:  # the least-squares line through the stencil (through its centroid)
+            ax.plot(
+                al, w.mean() + r["line_slope"] * (al - al.mean()), "k:", label=f"line {r['line_slope']:.3f}"
+            )
         ax.set_title(f"α = {r['alpha']:g}")
         ax.set_xlabel("α [1/N]")
         ax.legend(fontsize=8)
