@@ -216,8 +216,8 @@ def batch_map(fn: Callable, in_axes: Any = 0, platform: str | None = None) -> Ca
 
     On accelerators (and whenever ``platform`` is not "cpu") it is ``jax.vmap``. On the CPU it is
     ``jax.lax.map``: one item after another through the unbatched program. XLA's CPU backend runs the
-    batched physics far slower than the unbatched one: ``jax.vmap`` over the MJX step costs ~30x the
-    unbatched step per item even at batch 1 (docs/design-notes.md), so on the CPU a
+    batched physics far slower than the unbatched one, per item and even at batch 1 (the measurement is in
+    docs/design-notes.md, "vmap on the CPU"), so on the CPU a
     sequential map is the fast way to run several episodes. The platform is read when ``fn`` is traced
     (``jax.default_backend()`` unless ``platform`` is given). Gradients flow through both forms.
     """

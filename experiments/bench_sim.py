@@ -3,7 +3,7 @@
 Physics steps per second (episodes x 10 s x 500 Hz / wall time, compile time reported separately):
 
 (a) open loop  — the UR5 model, constant joint-servo setpoints, B episodes of 10 s:
-    MJX ``jit(vmap(scan(mjx.step)))`` vs C MuJoCo ``mujoco.rollout`` (persistent thread pool, all cores,
+    MJX ``jit(batch_map(scan(mjx.step)))`` vs C MuJoCo ``mujoco.rollout`` (persistent thread pool, all cores,
     chunks of 100 steps so the state output fits in memory).
 (b) closed loop — the full simulator (`sim.episode`): plain impedance control at 100 Hz, DLS IK, simulated
     human, force sensor, clearance bookkeeping at 500 Hz, avoid scenes. C side: the library's C MuJoCo
@@ -109,7 +109,7 @@ def mjx_open_loop(m, cfg, b: int, n_steps: int, seed: int = 0) -> dict:
         d = jax.lax.scan(lambda d, _: (mjx.step(mx, d), None), d, None, length=n_steps)[0]
         return d.qpos
 
-    f = jax.jit(jax.vmap(episode))
+    f = jax.jit(parallel.batch_map(episode))  # vmap off the CPU
     args = (jnp.asarray(qpos, jnp.float32), jnp.asarray(ctrl, jnp.float32))
     t0 = time.perf_counter()
     c = f.lower(*args).compile()
@@ -214,7 +214,7 @@ def run(args: Config) -> dict:
         },
         "episode": {"duration_s": args.duration, "physics_hz": cfg.physics_hz, "steps": n_steps},
         "modes": {
-            "a": "open loop, MJX (jit(vmap(scan(mjx.step))))",
+            "a": "open loop, MJX (jit(batch_map(scan(mjx.step))): vmap off the CPU, lax.map on it)",
             "a_c": "open loop, C MuJoCo mujoco.rollout on all cores",
             "b": "closed loop, MJX: impedance control + simulated human + DLS IK + sensor + clearance",
             "b_c": "closed loop, C MuJoCo rollout in 100 Hz chunks + the same controller/human/IK jit'd on CPU",

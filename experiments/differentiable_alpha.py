@@ -55,8 +55,10 @@ def agrees(r: dict) -> bool:
     """The check of one α: the gradient within `TOLERANCE` of the central difference, or — where W's
     roughness makes the central difference noise-limited — of the least-squares slope over the stencil
     (within 5% or two of that slope's standard errors)."""
-    line = abs(r["grad"] - r["line_slope"]) <= max(TOLERANCE * abs(r["line_slope"]), 2 * r["line_slope_se"])
-    return bool(r["rel_err"] <= TOLERANCE or line)
+    off = abs(r["grad"] - r["line_slope"])
+    return bool(
+        r["rel_err"] <= TOLERANCE or off <= max(TOLERANCE * abs(r["line_slope"]), 2 * r["line_slope_se"])
+    )
 
 
 STAGES = ("check", "tune", "evaluate")
@@ -475,10 +477,8 @@ def plot(checks, tune_hist, sweep_json: Path, path: Path) -> Path:
         ax.plot(al, w, "o", label="W on the stencil")
         ax.plot(al, r["w"] + r["grad"] * (al - r["alpha"]), "r-", label=f"grad {r['grad']:.3f}")
         ax.plot(al, r["w"] + r["fd"] * (al - r["alpha"]), "g--", label=f"FD {r['fd']:.3f}")
-        if "line_slope" in r:  # the least-squares line through the stencil (through its centroid)
-            ax.plot(
-                al, w.mean() + r["line_slope"] * (al - al.mean()), "k:", label=f"line {r['line_slope']:.3f}"
-            )
+        # the least-squares line through the stencil passes through its centroid
+        ax.plot(al, w.mean() + r["line_slope"] * (al - al.mean()), "k:", label=f"line {r['line_slope']:.3f}")
         ax.set_title(f"α = {r['alpha']:g}")
         ax.set_xlabel("α [1/N]")
         ax.legend(fontsize=8)

@@ -72,8 +72,8 @@ def test_one_batched_run_equals_a_loop_over_settings(dtrt_method):
     Each reference run goes through the same compiled batch (S·m episodes, every one under setting i, from
     `make_method`'s own parameters), and episode (i, b) is compared at its own batch position: one program
     computes each row from that row's inputs alone, so the two agree exactly. (An unbatched run is another
-    XLA program: on some CPUs its float32 forecast rounds differently, and the stiff gains turn that into
-    ~1e-3 N of f_r at a predictor tick — a difference of programs, not of settings.)"""
+    XLA program: on some CPUs its float32 forecast rounds differently, which the stiff gains amplify — a
+    difference of programs, not of settings.)"""
     base = M.dcgt_config("dtrt")
     settings = sweep.grid((0.1, 1.0), (0.999,), fixed=(0.8,), base=base)
     sim_cfg = C.SimConfig(duration=0.3, record_series=True)

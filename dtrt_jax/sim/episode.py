@@ -337,7 +337,7 @@ def quantise(q: jax.Array, step: float) -> jax.Array:
     """``round(q / step) · step``, the encoder's reading of q (rad), with a straight-through derivative:
     d quantise / dq = 1. ``round`` has derivative 0 wherever it is differentiable, which would cut every
     gradient that flows through the measured position (dW/dα then misses the controller's feedback
-    entirely); the step (2π / 2^18 rad, ≤ 0.02 mm at the tool) is far below any motion a derivative is
+    entirely); the step (at the default 2^18 counts a turn, ≤ 0.02 mm at the tool) is far below any motion a derivative is
     taken over, so the reading's derivative is that of the unquantised angle. Values: round()'s."""
     return jnp.round(q / step) * step
 
