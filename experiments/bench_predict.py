@@ -13,8 +13,11 @@ port/official ratios are printed and stored (``"rt_vs_official"``).
 For each model: one most-likely prediction at batch 1 (jit-compiled, after warm-up; p50/p99 over many
 calls, the result fetched to the host each time, as a control loop would), the same through the
 ``load_predictor`` API (numpy in, numpy out), best-of-20 sampling at batch 1, throughput at batch 4096, and
-training steps/s and samples/s at batch 256. Weights come from the shipped checkpoint when it exists
-(latency does not depend on them), else from a fresh initialisation. Prints a table and writes
+training steps/s and samples/s at batch 256; beside them the floor of any batch-1 call (``"floor_b1"``: a
+trivial compiled function of a (1, 8, 3) array, timed the same way) and the batch-1 most likely with the
+weights compiled in as constants (``"most_likely_b1_baked"``: no parameter arguments to pass). Weights come
+from the shipped checkpoint when it exists (latency does not depend on them), else from a fresh
+initialisation. Prints a table and writes
 ``results/bench_predict_<backend>[_<tag>].json``.
 
 On a CPU, batch-1 latency depends on where XLA's threads run: a control loop pins its process to one core
@@ -101,6 +104,11 @@ def rt_vs_official(port: dict, official: dict) -> dict:
     }
 
 
+@jax.jit
+def _add_one(x):
+    return x + 1.0
+
+
 def _latency(fn, calls: int, warmup: int = 20) -> dict:
     for _ in range(warmup):
         jax.block_until_ready(fn())
@@ -147,6 +155,8 @@ def bench_model(name: str, a: Config) -> dict:
     h1, hb = hist(1), hist(4096)
     out = {"weights": source, "n_params": int(sum(np.size(x) for x in jax.tree.leaves(params)))}
     out["most_likely_b1"] = _latency(lambda: ml(params, h1), a.calls)
+    baked = jax.jit(lambda h: fns.most_likely(params, h))  # the weights compiled in as constants
+    out["most_likely_b1_baked"] = _latency(lambda: baked(h1), a.calls)
     if (ck / "meta.json").exists():
         pred = predictor.Predictor(ck)
         pos = np.cumsum(rng.normal(0, 0.01, (10, 3)), 0).astype(np.float32)
@@ -174,8 +184,10 @@ def bench_model(name: str, a: Config) -> dict:
         z(n, B, 3),
         jnp.zeros((n, B, 8, 0)),
     )
-    state, m = call(state, batches)
-    jax.block_until_ready(m)
+    # compile, then one untimed call (one timed call right after compiling read low on a GPU)
+    for _ in range(2):
+        state, m = call(state, batches)
+        jax.block_until_ready(m)
     calls = max(a.train_steps // n, 1)
     t0 = time.perf_counter()
     for _ in range(calls):
@@ -193,11 +205,15 @@ def run(a: Config) -> dict:
     report = {
         "backend": backend,
         "device": str(jax.devices()[0]),
+        "device_kind": jax.devices()[0].device_kind,
         "platform": platform.platform(),
         "cpu_affinity": sorted(os.sched_getaffinity(0)),
         "jax": jax.__version__,
         "models": {},
     }
+    # the floor under every batch-1 number: one trivial compiled call on a (1, 8, 3) array, fetched to the host
+    x1 = jnp.zeros((1, 8, 3), jnp.float32)
+    report["floor_b1"] = _latency(lambda: _add_one(x1), a.calls)
     for name in a.models:
         report["models"][name] = bench_model(name, a)
     if "rt" in report["models"] and a.anchor_python is not None:
@@ -209,7 +225,9 @@ def run(a: Config) -> dict:
     a.results.mkdir(parents=True, exist_ok=True)
     path = a.results / f"bench_predict_{backend}{'_' + a.tag if a.tag else ''}.json"
     write_text(path, json.dumps(report, indent=2))
-    print(f"backend {backend}: {report['device']}")
+    print(
+        f"backend {backend}: {report['device']}; a trivial call's floor {report['floor_b1']['p50_ms']:.3f} ms"
+    )
     print(
         f"{'model':18s} {'ML b1 p50/p99 ms':>18s} {'API b1 p50/p99':>16s} {'bo20 b1 p50':>12s} "
         f"{'ML b4096 win/s':>15s} {'train st/s':>11s} {'samples/s':>10s}"

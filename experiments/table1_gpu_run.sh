@@ -4,9 +4,13 @@
 # working tree, and packs what the device can return (at most 8 files of 16 MiB, two folders deep): one
 # $OUT/<model>_<rate>.tgz per model and rate (its seeds' meta, logs and parameters; the optimiser state of the
 # runs a time limit cut, so that they resume on the next call or here) and $OUT/misc.tgz (logs, the
-# benchmark JSON, the partial table). Carry runs/table1 back in to continue.
+# benchmark JSON). Carry runs/table1 back in to continue.
 # Carry .whl_train (tyro, rich and their deps).
 #   MODELS="rt traj_transformer" SEEDS="0 1" LIMIT_MIN=8 BENCH=1 WINDOW="--window.stride 1" bash experiments/table1_gpu_run.sh
+# BENCH=1 first runs bench_predict (BENCH_MODELS, default all four; at most BENCH_S s), with RT's released code
+# beside it when .anchor (a copy of ../shared/anchors) is carried too. Only the models of MODELS are packed; a
+# model's file over 16 MB is split into one per seed (<model>_<rate>_seed<k>.tgz). Nothing is evaluated
+# there (--no-evaluate: an evaluation past the time limit would lose the whole call); evaluate here.
 # Afterwards, here: for f in <files_at>/*.tgz; do tar xzf $f; done  (misc.tgz unpacks into misc/), then
 #   python experiments/table1_traj100k.py --from-checkpoints runs/table1 [--window.stride 1] --ship checkpoints
 set -uo pipefail
@@ -16,18 +20,22 @@ MISC=/tmp/misc
 mkdir -p "$MISC"
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv | tee "$MISC/gpu.txt"
 if [ "${BENCH:-0}" = 1 ]; then
-  python3 experiments/bench_predict.py --models ${BENCH_MODELS:-dtrt rt} --calls 1000 --results "$MISC" 2>&1 | tail -30
+  # RT's released PyTorch code in the same run when the anchor folder is carried (.anchor: ../shared/anchors)
+  ANCHOR=(); [ -f .anchor/rt_bench_torch.py ] && ANCHOR=(--anchor-python python3 --anchor-script .anchor/rt_bench_torch.py)
+  timeout "${BENCH_S:-240}" python3 experiments/bench_predict.py --models ${BENCH_MODELS:-dtrt rt lstm_fc traj_transformer} \
+    --calls 500 --train-steps 100 --results "$MISC" "${ANCHOR[@]}" 2>&1 | tee "$MISC/bench_predict.log" | tail -30
   echo "== bench done at $(( $(date +%s) - T0 )) s"
 fi
 LEFT=$(python3 -c "print(${LIMIT_MIN:-8} * 60 - ($(date +%s) - $T0))")  # seconds; LIMIT_MIN may be fractional
 python3 experiments/table1_traj100k.py --models ${MODELS:-rt lstm_fc traj_transformer} --seeds ${SEEDS:-0} \
-  --out runs/table1 --results "$MISC/results" --time-limit-min "$(python3 -c "print($LEFT/60)")" ${WINDOW:-} \
+  --out runs/table1 --results "$MISC/results" --time-limit-min "$(python3 -c "print($LEFT/60)")" ${WINDOW:-} --no-evaluate \
   2>&1 | tee "$MISC/table1.log" | tail -80
-# One file per (rate, model) (the device returns at most 8): finished runs without their optimiser state,
+# One file per (rate, model) of MODELS (the device returns at most 8): finished runs without their optimiser state,
 # unfinished ones with it (so that they resume on the next call or here).
 for m in runs/table1/*hz/*; do
   [ -d "$m" ] || continue
   rate=$(basename "$(dirname "$m")"); model=$(basename "$m")
+  case " ${MODELS:-rt lstm_fc traj_transformer} " in *" $model "*) ;; *) continue ;; esac  # carried-in only
   ex=$(python3 - "$m" <<'PY'
 import json, pathlib, sys
 for d in sorted(pathlib.Path(sys.argv[1]).glob("seed*")):
@@ -37,7 +45,12 @@ for d in sorted(pathlib.Path(sys.argv[1]).glob("seed*")):
         print(f"--exclude={d}/state_*")
 PY
 )
-  tar czf "$OUT/${model}_${rate}.tgz" $ex "$m"
+  f="$OUT/${model}_${rate}.tgz"
+  tar czf "$f" $ex "$m"
+  if [ "$(stat -c %s "$f")" -gt 16000000 ]; then  # over the 16 MiB a returned file may have: one per seed
+    rm "$f"
+    for d in "$m"/seed*; do tar czf "$OUT/${model}_${rate}_$(basename "$d").tgz" $ex "$d"; done
+  fi
 done
 tar czf "$OUT/misc.tgz" -C /tmp misc
 ls -la "$OUT"

@@ -102,6 +102,9 @@ class Config:
     """samples of the best-of-N evaluation and of the figure"""
     fig_windows: int = 6
     """test windows shown in Fig. 3 (those turning most away from the current heading)"""
+    evaluate: bool = True
+    """evaluate after training (``--no-evaluate``: train only, e.g. on a machine with a hard time limit, then
+    evaluate elsewhere with --from-checkpoints)"""
     ship: Path | None = None
     """for every model of --ship-models whose seeds are all finished, copy the first seed's best parameters to
     SHIP/<model>_traj100k (meta.json, params, log: what `dtrt evaluate` and `load_predictor` need)"""
@@ -237,16 +240,28 @@ def _summarise(model: str, evals: dict[int, dict], dirs: dict[int, Path], n_samp
     out["total_steps"] = metas[0]["total_steps"]
     out["model_config"] = metas[0]["model_config"]
     times = [_load_json(d / "timing.json") for d in dirs.values()]
+    kinds = {
+        m.get("devices", {}).get("device_kind") or (t or {}).get("device") or "unknown"
+        for m, t in zip(metas, times, strict=True)
+    }
+    out["train_device"] = ", ".join(sorted(str(k) for k in kinds))
     times = [t for t in times if t is not None]
     if times:
         out["train_seconds"] = _mean_std([t["seconds"] for t in times])
-        out["train_device"] = times[0].get("device")
     return out
 
 
 # --------------------------------------------------------------------------------------------------------
 # report
 # --------------------------------------------------------------------------------------------------------
+
+
+def _train_devices(summary: dict) -> str:
+    """``model: device`` of every model's training runs, one device named once for all."""
+    per = {m: s.get("train_device", "unknown") for m, s in summary.items()}
+    if len(set(per.values())) == 1:
+        return next(iter(per.values()), "unknown")
+    return "; ".join(f"{m}: {d}" for m, d in per.items())
 
 
 def _fmt(s: dict | None, m: str) -> str:
@@ -319,7 +334,8 @@ def _markdown(report: dict, rows: list[dict]) -> str:
         "",
         f"Protocol: {p['label']}; T_obs {p['t_obs']} -> T_fut {p['t_fut']}; {p['n_test_windows']} test windows "
         f"(non-overlapping, full history) of {p['n_test_trajectories']} test trajectories. Errors in mm, mean ± "
-        f"std over training seeds (n given). Augmentation: {AUGMENTATION}. Device: {report['device']}.",
+        f"std over training seeds (n given). Augmentation: {AUGMENTATION}. Evaluated on {report['device']}; "
+        f"trained on {_train_devices(summary)} (train time: mean per seed).",
         "Our numbers come from the data set named above, the paper's from the original Traj100k: compare the "
         "ordering and the relative changes, not the absolute values, unless the data is the original file.",
         *(
@@ -508,6 +524,9 @@ def run(a: Config) -> dict | None:
         all_done = all(runs.values())
         for m, found in runs.items():
             print(f"{m}: {len(found)} checkpoint(s) under {a.from_checkpoints}")
+    if not a.evaluate:
+        print("trained; evaluation skipped (--no-evaluate): rerun with --from-checkpoints to evaluate")
+        return None
     if not deadline.allows(60) and not all_done:
         print("no time left to evaluate; rerun to continue")
         return None
