@@ -1,6 +1,6 @@
 """Why dW/dα through the loop can differ from W's slope over a stencil: the simulated human's guidance onset.
 
-For one avoid scene (DTRT under DCGT, MJX, unbatched episodes one after another), per world:
+For one avoid scene (DTRT under DCGT, MJX; the grid's episodes through `parallel.batch_map`), per world:
 
 - the pathwise derivative dW/dα at ``--alpha`` (``jax.value_and_grad`` through the whole loop,
   `phrc.tuning.make_objective`);
@@ -85,9 +85,9 @@ def onset_tick(guiding: np.ndarray) -> np.ndarray:
     return np.where(g.any(-1), g.argmax(-1), -1)
 
 
-def piece_slope(alphas: np.ndarray, w: np.ndarray, onset: np.ndarray, i0: int) -> float | None:
+def piece_slope(alphas: np.ndarray, w: np.ndarray, onset: np.ndarray, i0: int) -> tuple[float, float] | None:
     """Least-squares slope of w over the contiguous run of grid points around index ``i0`` that share its
-    onset tick (None when fewer than 3 points)."""
+    onset tick, with its standard error (None when fewer than 3 points)."""
     lo = hi = i0
     while lo > 0 and onset[lo - 1] == onset[i0]:
         lo -= 1
@@ -95,7 +95,8 @@ def piece_slope(alphas: np.ndarray, w: np.ndarray, onset: np.ndarray, i0: int) -
         hi += 1
     if hi - lo < 2:
         return None
-    return R.line_fit(alphas[lo : hi + 1], w[lo : hi + 1])[0]
+    slope, se, _ = R.line_fit(alphas[lo : hi + 1], w[lo : hi + 1])
+    return slope, se
 
 
 def measure(cfg: Config, world: str, method, key) -> dict:
@@ -110,8 +111,9 @@ def measure(cfg: Config, world: str, method, key) -> dict:
     def one(alpha):
         params, _ = sweep.with_dcgt(method.params, base._replace(alpha=alpha.astype(base.alpha.dtype)))
         ep = sim.rollout(key, params, jnp.int32(scene.CASE_AVOID), jnp.bool_(True))
-        onset = jnp.argmax(ep.series.guiding)
-        return ep.outcome.human_work, ep.series.guiding, jnp.linalg.norm(ep.series.f_h_true[onset])
+        g = ep.series.guiding
+        f_onset = jnp.where(g.any(), jnp.linalg.norm(ep.series.f_h_true[jnp.argmax(g)]), jnp.nan)
+        return ep.outcome.human_work, g, f_onset
 
     k_fine = np.arange(-cfg.fine_below, cfg.fine_above + 1)
     fine = (cfg.alpha * (1.0 + cfg.fine_step * k_fine)).astype(np.float32)
@@ -124,11 +126,15 @@ def measure(cfg: Config, world: str, method, key) -> dict:
     steps = np.abs(np.diff(wf))
     moved = of[1:] != of[:-1]
     slope, se, sigma = R.line_fit(wide, w[nf:])
+    piece = piece_slope(fine, wf, of, cfg.fine_below)
     return {
         "world": world,
         "w": float(w0),
         "grad": float(grad),
-        "piece_slope": piece_slope(fine, wf, of, cfg.fine_below),
+        # the gradient's program (no series) and the grid's may land on different onset pieces at α itself
+        "w_grid_at_alpha": float(wf[cfg.fine_below]),
+        "piece_slope": None if piece is None else piece[0],
+        "piece_slope_se": None if piece is None else piece[1],
         "wide_slope": slope,
         "wide_slope_se": se,
         "wide_sigma": sigma,
@@ -141,7 +147,7 @@ def measure(cfg: Config, world: str, method, key) -> dict:
         "n_onset_moves": int(moved.sum()),
         "mean_step_where_onset_moves": float(steps[moved].mean()) if moved.any() else None,
         "max_step_elsewhere": float(steps[~moved].max()) if (~moved).any() else None,
-        "force_at_onset_n": float(f_onset[cfg.fine_below]),
+        "force_at_onset_n": float(f_onset[cfg.fine_below]),  # NaN: the human never guides
         "seconds": time.perf_counter() - t0,
     }
 
@@ -156,14 +162,16 @@ def markdown(cfg: Config, rows: list[dict]) -> str:
         f"k = −{cfg.fine_below}…{cfg.fine_above}; stencil: α(1 + 0.01 k), k = −6…6. "
         "Onset: the first 100 Hz tick of the human's guidance.",
         "",
-        "| world | W [J] | dW/dα (grad) | slope within α's onset piece | stencil slope ± se | onset ticks (fine grid) "
+        "| world | W [J]: gradient's program / grid's | dW/dα (grad) | slope within α's onset piece ± se "
+        "| stencil slope ± se | onset ticks (fine grid) "
         "| onset moves | mean \\|ΔW\\| where it moves [J] | max \\|ΔW\\| elsewhere [J] | \\|f_h\\| at onset [N] |",
         "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         ticks = sorted(set(r["fine_onset_tick"]))
+        piece = "" if r["piece_slope"] is None else f"{r['piece_slope']:.2f} ± {r['piece_slope_se']:.2f}"
         lines.append(
-            f"| {r['world']} | {r['w']:.3f} | {r['grad']:.2f} | {f(r['piece_slope'], 2)} | "
+            f"| {r['world']} | {r['w']:.3f} / {r['w_grid_at_alpha']:.3f} | {r['grad']:.2f} | {piece} | "
             f"{r['wide_slope']:.1f} ± {r['wide_slope_se']:.1f} | {', '.join(map(str, ticks))} | {r['n_onset_moves']} | "
             f"{f(r['mean_step_where_onset_moves'], 4)} | {f(r['max_step_elsewhere'], 4)} | {r['force_at_onset_n']:.1f} |"
         )
@@ -171,7 +179,8 @@ def markdown(cfg: Config, rows: list[dict]) -> str:
         "",
         "The pathwise derivative is the slope of W while the onset tick stays put. The stencil's slope also "
         "counts W's steps where the onset moves by a tick: the human's force begins with a step there, a "
-        "discrete event no derivative sees.",
+        "discrete event no derivative sees. The gradient's program (no series) and the grid's round "
+        "differently, so at α itself they may sit on neighbouring pieces (compare the two W).",
         "",
     ]
     return "\n".join(lines)

@@ -214,16 +214,17 @@ def run(a: Config) -> dict:
     # the floor under every batch-1 number: one trivial compiled call on a (1, 8, 3) array, fetched to the host
     x1 = jnp.zeros((1, 8, 3), jnp.float32)
     report["floor_b1"] = _latency(lambda: _add_one(x1), a.calls)
+    a.results.mkdir(parents=True, exist_ok=True)
+    path = a.results / f"bench_predict_{backend}{'_' + a.tag if a.tag else ''}.json"
     for name in a.models:
         report["models"][name] = bench_model(name, a)
+        write_text(path, json.dumps(report, indent=2))  # after each model: a time limit keeps what is done
     if "rt" in report["models"] and a.anchor_python is not None:
         report["load_avg_before_anchor"] = os.getloadavg()
         report["rt_official"] = run_anchor(
             a.anchor_python, a.anchor_script, "cpu" if backend == "cpu" else "cuda"
         )
         report["rt_vs_official"] = rt_vs_official(report["models"]["rt"], report["rt_official"])
-    a.results.mkdir(parents=True, exist_ok=True)
-    path = a.results / f"bench_predict_{backend}{'_' + a.tag if a.tag else ''}.json"
     write_text(path, json.dumps(report, indent=2))
     print(
         f"backend {backend}: {report['device']}; a trivial call's floor {report['floor_b1']['p50_ms']:.3f} ms"

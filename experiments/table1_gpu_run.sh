@@ -47,11 +47,16 @@ PY
 )
   f="$OUT/${model}_${rate}.tgz"
   tar czf "$f" $ex "$m"
-  if [ "$(stat -c %s "$f")" -gt 16000000 ]; then  # over the 16 MiB a returned file may have: one per seed
+  if [ "$(stat -c %s "$f")" -gt 16000000 ]; then  # near the 16 MiB (16,777,216 B) a returned file may have
     rm "$f"
     for d in "$m"/seed*; do tar czf "$OUT/${model}_${rate}_$(basename "$d").tgz" $ex "$d"; done
   fi
 done
 tar czf "$OUT/misc.tgz" -C /tmp misc
 ls -la "$OUT"
+# the device returns at most 8 files of 16 MiB (64 MiB in all) and drops the rest without a word: say so here
+n=$(ls "$OUT" | wc -l); total=$(du -cb "$OUT"/* | tail -1 | cut -f1)
+[ "$n" -le 8 ] || echo "WARNING: $n files in \$OUT, only 8 come back: pack fewer models or seeds per call"
+[ "$total" -le 67108864 ] || echo "WARNING: \$OUT holds $total bytes, over the 64 MiB that come back"
+for f in "$OUT"/*; do [ "$(stat -c %s "$f")" -le 16777216 ] || echo "WARNING: $f is over 16 MiB and will not come back"; done
 echo "total $(( $(date +%s) - T0 )) s"

@@ -525,7 +525,8 @@ def run(a: Config) -> dict | None:
         for m, found in runs.items():
             print(f"{m}: {len(found)} checkpoint(s) under {a.from_checkpoints}")
     if not a.evaluate:
-        print("trained; evaluation skipped (--no-evaluate): rerun with --from-checkpoints to evaluate")
+        state = "every run finished" if all_done else "some runs unfinished (rerun to continue)"
+        print(f"{state}; evaluation skipped (--no-evaluate): evaluate with --from-checkpoints")
         return None
     if not deadline.allows(60) and not all_done:
         print("no time left to evaluate; rerun to continue")

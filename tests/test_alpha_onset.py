@@ -19,6 +19,7 @@ def test_piece_slope_fits_only_the_points_sharing_the_centre_onset():
     alphas = np.linspace(0.99, 1.01, 21)
     onset = np.array([5] * 6 + [6] * 9 + [7] * 6)  # the centre (index 10) lies in the middle piece
     w = 3.0 * alphas + 0.25 * (onset - 5)  # slope 3 within a piece, a step of 0.25 where the onset moves
-    assert A.piece_slope(alphas, w, onset, 10) == pytest.approx(3.0, rel=1e-9)
+    slope, se = A.piece_slope(alphas, w, onset, 10)
+    assert slope == pytest.approx(3.0, rel=1e-9) and se == pytest.approx(0.0, abs=1e-6)
     assert np.polyfit(alphas, w, 1)[0] > 10.0  # the slope over all points counts the steps
     assert A.piece_slope(alphas, w, np.arange(21), 10) is None  # a piece of one point has no slope
