@@ -36,7 +36,6 @@ from dtrt_jax import parallel
 from dtrt_jax.controllers import registry as M
 from dtrt_jax.fileio import enable_compilation_cache, write_text
 from dtrt_jax.phrc import evaluate as E
-from dtrt_jax.phrc import sweep
 from dtrt_jax.phrc import tuning as R
 from dtrt_jax.sim import episode, scene
 
@@ -106,18 +105,18 @@ def measure(cfg: Config, world: str, method, key) -> dict:
     sim = episode.make_simulator(
         M.sim_config("dtrt", world_config(world, cfg.duration, True)), method.controller
     )
-    base = method.params.dcgt
 
     def one(alpha):
-        params, _ = sweep.with_dcgt(method.params, base._replace(alpha=alpha.astype(base.alpha.dtype)))
-        ep = sim.rollout(key, params, jnp.int32(scene.CASE_AVOID), jnp.bool_(True))
+        ep = sim.rollout(
+            key, R.params_with_alpha(method.params, alpha), jnp.int32(scene.CASE_AVOID), jnp.bool_(True)
+        )
         g = ep.series.guiding
         f_onset = jnp.where(g.any(), jnp.linalg.norm(ep.series.f_h_true[jnp.argmax(g)]), jnp.nan)
         return ep.outcome.human_work, g, f_onset
 
     k_fine = np.arange(-cfg.fine_below, cfg.fine_above + 1)
     fine = (cfg.alpha * (1.0 + cfg.fine_step * k_fine)).astype(np.float32)
-    wide = (cfg.alpha * (1.0 + 0.01 * np.arange(-6, 7))).astype(np.float32)
+    wide = R.stencil(cfg.alpha, 0.01, 6).astype(np.float32)  # the differentiable-α check's stencil
     w, guiding, f_onset = jax.jit(parallel.batch_map(one))(jnp.asarray(np.concatenate([fine, wide])))
     w, f_onset = np.asarray(w, np.float64), np.asarray(f_onset, np.float64)
     onset = onset_tick(np.asarray(guiding))

@@ -258,9 +258,9 @@ def _summarise(model: str, evals: dict[int, dict], dirs: dict[int, Path], n_samp
 
 def _train_devices(summary: dict) -> str:
     """``model: device`` of every model's training runs, one device named once for all."""
-    per = {m: s.get("train_device", "unknown") for m, s in summary.items()}
+    per = {m: s["train_device"] for m, s in summary.items()}
     if len(set(per.values())) == 1:
-        return next(iter(per.values()), "unknown")
+        return next(iter(per.values()))
     return "; ".join(f"{m}: {d}" for m, d in per.items())
 
 

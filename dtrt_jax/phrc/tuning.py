@@ -76,17 +76,23 @@ def barrier(min_clearance: jax.Array, cfg: TuneConfig) -> jax.Array:
     return cfg.barrier_weight * cfg.clearance_scale * jax.nn.softplus(z)
 
 
+def params_with_alpha(params, alpha):
+    """A DCGT method's ``params`` with its DCGT α replaced by ``alpha`` () (traced or not; its dtype kept)."""
+    base = params.dcgt
+    return sweep.with_dcgt(params, base._replace(alpha=jnp.asarray(alpha, base.alpha.dtype)))[0]
+
+
 def make_objective(
     sim_cfg: C.SimConfig, method: Method, tune_cfg: TuneConfig = TuneConfig()
 ) -> Callable[[jax.Array, jax.Array], EpisodeValues]:
     """``values(alpha (), key) -> EpisodeValues`` of one avoid episode (MJX, unbatched, pure) with the
     method's DCGT α replaced by ``alpha``; vmap over keys, differentiate with respect to alpha."""
     sim = episode.make_simulator(sim_cfg, method.controller)
-    base = method.params.dcgt
 
     def values(alpha, key):
-        params, _ = sweep.with_dcgt(method.params, base._replace(alpha=jnp.asarray(alpha, base.alpha.dtype)))
-        o = sim.rollout(key, params, jnp.int32(scene.CASE_AVOID), jnp.bool_(True)).outcome
+        o = sim.rollout(
+            key, params_with_alpha(method.params, alpha), jnp.int32(scene.CASE_AVOID), jnp.bool_(True)
+        ).outcome
         b = barrier(o.min_clearance, tune_cfg)
         return EpisodeValues(o.human_work, o.min_clearance, o.collided, o.goal_reached, b, o.human_work + b)
 
