@@ -28,6 +28,12 @@ def to_json(cfg: Any) -> str:
     return json.dumps(obj, sort_keys=True)
 
 
+def plain(cfg: Any) -> dict:
+    """A config dataclass as the JSON values a file gives back (tuples as lists): what a meta.json read from
+    disk compares equal to."""
+    return json.loads(to_json(cfg))
+
+
 def from_dict(cls: type, d: dict, name: str | None = None) -> Any:
     """Rebuild a (possibly nested) config dataclass from ``dataclasses.asdict`` output.
 

@@ -14,8 +14,11 @@ For each model: one most-likely prediction at batch 1 (jit-compiled, after warm-
 calls, the result fetched to the host each time, as a control loop would), the same through the
 ``load_predictor`` API (numpy in, numpy out), best-of-20 sampling at batch 1, throughput at batch 4096, and
 training steps/s and samples/s at batch 256; beside them the floor of any batch-1 call (``"floor_b1"``: a
-trivial compiled function of a (1, 8, 3) array, timed the same way) and the batch-1 most likely with the
-weights compiled in as constants (``"most_likely_b1_baked"``: no parameter arguments to pass). Weights come
+trivial compiled function of a (1, 8, 3) array, timed the same way), the batch-1 most likely with the
+weights compiled in as constants (``"most_likely_b1_baked"``: no parameter arguments to pass), its time per
+call when calls are queued and only the last is fetched (``"most_likely_b1_pipelined"``: the device's own
+time when it is the bottleneck) and its compiled program's instructions by opcode (``"most_likely_b1_ops"``;
+on a GPU about one kernel launch each). Weights come
 from the shipped checkpoint when it exists (latency does not depend on them), else from a fresh
 initialisation. Prints a table and writes
 ``results/bench_predict_<backend>[_<tag>].json``.
@@ -31,6 +34,7 @@ import dataclasses
 import json
 import os
 import platform
+import re
 import subprocess
 import tempfile
 import time
@@ -64,6 +68,8 @@ class Config:
     """timed calls per latency measurement"""
     train_steps: int = 200
     """timed training steps per model (whole calls of 50 steps, at least one)"""
+    latency_only: bool = False
+    """batch-1 most likely only (plain, baked, queued, compiled ops): no sampling, batch 4096 or training"""
     anchor_python: str | None = None
     """interpreter with torch to time RT's released code in the same run (None: no comparison)"""
     anchor_script: Path = Path("../shared/anchors/rt_bench_torch.py")
@@ -124,6 +130,34 @@ def _latency(fn, calls: int, warmup: int = 20) -> dict:
     }
 
 
+def _pipelined(fn, calls: int = 200) -> dict:
+    """Mean time per call when ``calls`` calls are queued back to back and only the last is fetched: the
+    device's own time per call when it is the bottleneck (vs :func:`_latency`'s round trip per call)."""
+    jax.block_until_ready(fn())
+    t0 = time.perf_counter()
+    for _ in range(calls - 1):
+        fn()
+    np.asarray(fn())
+    return {"mean_ms": (time.perf_counter() - t0) / calls * 1e3}
+
+
+_BOOKKEEPING = {"parameter", "constant", "get-tuple-element", "tuple", "bitcast"}
+
+
+def entry_ops(compiled_text: str) -> dict:
+    """Instructions of a compiled program's ENTRY computation by opcode, bookkeeping (parameters,
+    constants, tuples, bitcasts) left out: on a GPU each is about one kernel launch or copy. ``"total"``
+    sums them; the other computations (fused bodies) are not counted."""
+    start = compiled_text.index("\nENTRY")
+    body = compiled_text[start + 1 :].split("\n}", 1)[0].splitlines()[1:]
+    ops: dict[str, int] = {}
+    for line in body:
+        m = re.search(r"=\s*[^=]*?\s([a-z][a-z0-9\-]*)\(", line)
+        if m and m.group(1) not in _BOOKKEEPING:
+            ops[m.group(1)] = ops.get(m.group(1), 0) + 1
+    return {"total": sum(ops.values()), **dict(sorted(ops.items()))}
+
+
 def _synthetic_stats(n_extra: int = 0) -> windows.FeatureStats:
     one = np.ones(9 + n_extra, np.float32)
     return windows.FeatureStats(
@@ -155,8 +189,12 @@ def bench_model(name: str, a: Config) -> dict:
     h1, hb = hist(1), hist(4096)
     out = {"weights": source, "n_params": int(sum(np.size(x) for x in jax.tree.leaves(params)))}
     out["most_likely_b1"] = _latency(lambda: ml(params, h1), a.calls)
+    out["most_likely_b1_pipelined"] = _pipelined(lambda: ml(params, h1))
+    out["most_likely_b1_ops"] = entry_ops(ml.lower(params, h1).compile().as_text())
     baked = jax.jit(lambda h: fns.most_likely(params, h))  # the weights compiled in as constants
     out["most_likely_b1_baked"] = _latency(lambda: baked(h1), a.calls)
+    if a.latency_only:
+        return out
     if (ck / "meta.json").exists():
         pred = predictor.Predictor(ck)
         pos = np.cumsum(rng.normal(0, 0.01, (10, 3)), 0).astype(np.float32)
@@ -219,7 +257,7 @@ def run(a: Config) -> dict:
     for name in a.models:
         report["models"][name] = bench_model(name, a)
         write_text(path, json.dumps(report, indent=2))  # after each model: a time limit keeps what is done
-    if "rt" in report["models"] and a.anchor_python is not None:
+    if "rt" in report["models"] and a.anchor_python is not None and not a.latency_only:
         report["load_avg_before_anchor"] = os.getloadavg()
         report["rt_official"] = run_anchor(
             a.anchor_python, a.anchor_script, "cpu" if backend == "cpu" else "cuda"
@@ -233,15 +271,23 @@ def run(a: Config) -> dict:
         f"{'model':18s} {'ML b1 p50/p99 ms':>18s} {'API b1 p50/p99':>16s} {'bo20 b1 p50':>12s} "
         f"{'ML b4096 win/s':>15s} {'train st/s':>11s} {'samples/s':>10s}"
     )
+    nan = float("nan")
     for name, r in report["models"].items():
         api = r.get("predictor_api_b1")
         api_s = f"{api['p50_ms']:.3f}/{api['p99_ms']:.3f}" if api else "-"
+        tr = r.get("train_b256", {})
         print(
             f"{name:18s} {r['most_likely_b1']['p50_ms']:8.3f}/{r['most_likely_b1']['p99_ms']:<8.3f} "
             f"{api_s:>16s} "
-            f"{r.get('best_of_20_b1', {}).get('p50_ms', float('nan')):12.3f} "
-            f"{r['most_likely_b4096']['windows_per_s']:15.0f} {r['train_b256']['steps_per_s']:11.1f} "
-            f"{r['train_b256']['samples_per_s']:10.0f}"
+            f"{r.get('best_of_20_b1', {}).get('p50_ms', nan):12.3f} "
+            f"{r.get('most_likely_b4096', {}).get('windows_per_s', nan):15.0f} "
+            f"{tr.get('steps_per_s', nan):11.1f} {tr.get('samples_per_s', nan):10.0f}"
+        )
+    for name, r in report["models"].items():
+        print(
+            f"{name:18s} batch-1 ML: baked {r['most_likely_b1_baked']['p50_ms']:.3f} ms, queued "
+            f"{r['most_likely_b1_pipelined']['mean_ms']:.3f} ms/call, {r['most_likely_b1_ops']['total']} "
+            "compiled ops"
         )
     if "rt_vs_official" in report:
         r, o = report["rt_vs_official"], report["rt_official"]

@@ -134,10 +134,20 @@ def _run_dir(a: Config, rate_hz: float, model: str, seed: int) -> Path:
     return a.out / f"{rate_hz:g}hz" / model / f"seed{seed}"
 
 
+def _finished(meta: dict | None) -> bool:
+    """Whether a run's meta.json says it trained all its steps."""
+    return meta is not None and meta.get("last", {}).get("step") == meta.get("total_steps")
+
+
 def _find_checkpoints(base: Path, rate_hz: float, model: str, seeds) -> dict[int, Path]:
-    """Checkpoints of ``model`` under ``base``: a run directory of this script or a shipped checkpoint."""
+    """Checkpoints of ``model`` under ``base``: the finished run directories of this script (unfinished ones
+    are named and left out), else a shipped checkpoint (as the first seed)."""
     for root in (base / f"{rate_hz:g}hz" / model, base / model):
         found = {s: root / f"seed{s}" for s in seeds if (root / f"seed{s}" / "meta.json").exists()}
+        unfinished = sorted(s for s, d in found.items() if not _finished(checkpoint.read_meta(d)))
+        if unfinished:
+            print(f"{model}: seed(s) {unfinished} under {root} not finished; left out", flush=True)
+        found = {s: d for s, d in found.items() if s not in unfinished}
         if found:
             return found
     shipped = base / f"{model}_traj100k"
@@ -159,12 +169,12 @@ def _train_all(a: Config, ds, data_info: dict, deadline: resumable.Deadline) -> 
             out = _run_dir(a, ds.rate_hz, model, seed)
             tc = registry.resolve_train_config(model, dataclasses.replace(a.train, seed=seed))
             meta = checkpoint.read_meta(out) if (out / "meta.json").exists() else None
-            done = meta is not None and meta.get("last", {}).get("step") == meta.get("total_steps")
+            done = _finished(meta)
             if done:  # a finished run is reused only under the configuration asked for now
                 want = {
-                    "model_config": dataclasses.asdict(getattr(a, model)),
-                    "train_config": dataclasses.asdict(tc),
-                    "window_config": dataclasses.asdict(a.window),
+                    "model_config": C.plain(getattr(a, model)),
+                    "train_config": C.plain(tc),
+                    "window_config": C.plain(a.window),
                 }
                 diff = [k for k, v in want.items() if meta.get(k) != v]
                 if diff:
@@ -342,6 +352,18 @@ def _markdown(report: dict, rows: list[dict]) -> str:
             [f"**Not in this table** (no finished run or checkpoint): {', '.join(report['missing'])}.", ""]
             if report.get("missing")
             else [""]
+        ),
+        *(
+            [
+                "**Seeds missing** (no finished run yet; n counts those evaluated): "
+                + "; ".join(
+                    f"{LABELS[m]} seed {', '.join(map(str, ks))}" for m, ks in report["missing_seeds"].items()
+                )
+                + ".",
+                "",
+            ]
+            if report.get("missing_seeds")
+            else []
         ),
         "| model | variant | ADE (ours) | FDE (ours) | n | ADE (paper) | FDE (paper) | parameters | optimiser | "
         "train time |",
@@ -521,7 +543,7 @@ def run(a: Config) -> dict | None:
         runs, all_done = _train_all(a, ds, data_info, deadline)
     else:
         runs = {m: _find_checkpoints(a.from_checkpoints, rate, m, a.seeds) for m in a.models}
-        all_done = all(runs.values())
+        all_done = all(len(found) == len(a.seeds) for found in runs.values())
         for m, found in runs.items():
             print(f"{m}: {len(found)} checkpoint(s) under {a.from_checkpoints}")
     if not a.evaluate:
@@ -542,8 +564,11 @@ def run(a: Config) -> dict | None:
                 raise SystemExit(
                     f"{d}: trained under window config {wc}, this table uses {dataclasses.asdict(a.window)}"
                 )
-        own = a.from_checkpoints is None
-        evals[model] = {s: _evaluate(d, ts, a.data, a.n_samples, own) for s, d in dirs.items()}
+        # cached in this script's finished run directories, never in a shipped checkpoint (no "last" step)
+        evals[model] = {
+            s: _evaluate(d, ts, a.data, a.n_samples, _finished(checkpoint.read_meta(d)))
+            for s, d in dirs.items()
+        }
         summary[model] = _summarise(model, evals[model], dirs, a.n_samples)
         print(
             f"{model}: {json.dumps({k: v for k, v in summary[model].items() if k != 'model_config'})}",
@@ -577,6 +602,9 @@ def run(a: Config) -> dict | None:
         "runs": {m: {str(s): e for s, e in ev.items()} for m, ev in evals.items()},
         "complete": bool(all_done),
         "missing": [m for m, d in runs.items() if not d],
+        "missing_seeds": {
+            m: [s for s in a.seeds if s not in d] for m, d in runs.items() if 0 < len(d) < len(a.seeds)
+        },
         "paper": PAPER,
         "device": str(jax.devices()[0]),
         "platform": platform.platform(),

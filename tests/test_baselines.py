@@ -386,6 +386,18 @@ def test_tiny_training_run_learns(trained, name):
     assert np.mean(losses[-3:]) < np.mean(losses[:3])
 
 
+@pytest.mark.parametrize("name", NAMES)
+def test_a_run_resumes_under_its_own_configuration(ds, trained, name):
+    """The meta.json read back from disk matches the configuration that wrote it (RT's tuple-valued
+    state_std once read back as a list and refused every resume), and another value is still refused."""
+    _, d = ds
+    directory, _ = trained[name]
+    tc = registry.resolve_train_config(name, TC)
+    train.check_resume(directory, name, TINY[name], tc, d)
+    with pytest.raises(checkpoint.CheckpointError, match=r"different configuration \(train_config: lr"):
+        train.check_resume(directory, name, TINY[name], dataclasses.replace(tc, lr=tc.lr / 2), d)
+
+
 def test_evaluate_and_cli_report_the_right_metrics(ds, trained, tmp_path):
     """`dtrt evaluate` on the baselines: ML always, best-of-20 for RT only, and RT's labelled extra."""
     ts, _ = ds

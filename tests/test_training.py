@@ -171,6 +171,8 @@ def test_predictor_matches_windows(data, trained):
     np.testing.assert_allclose(batch[1] - batch[0], 0.1, atol=1e-5)  # translation equivariant
     s = pred.sample(hist, jax.random.key(0), 7)
     assert s.shape == (7, 12, 3)
+    direct = jax.jit(fns.sample, static_argnums=3)(params, w.history(), jax.random.key(0), 7)
+    np.testing.assert_allclose(s, np.asarray(direct)[0] + np.asarray(w.origin[0]), atol=1e-5)
     assert pred.sample(np.stack([hist, hist]), jax.random.key(0), 3).shape == (2, 3, 12, 3)
 
 

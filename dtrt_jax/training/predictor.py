@@ -9,6 +9,11 @@ oldest first; a leading batch axis is optional. The predictor derives the featur
 training (causal backward differences, positions relative to the last observation). Pass at least
 ``t_obs`` samples; with ``t_obs + 2`` or more the first velocities and accelerations are exact, with fewer
 the first sample is repeated before the history (the at-rest convention of sequence starts).
+
+The two calls are compiled with the checkpoint's parameters closed over as constants: a call passes only
+its inputs, not one buffer per parameter array, which is most of a batch-1 call's dispatch cost
+(``experiments/bench_predict.py``: ``most_likely_b1`` vs ``most_likely_b1_baked``). ``pred.params`` is
+read once, at construction; load the checkpoint again for other weights.
 """
 
 from __future__ import annotations
@@ -78,7 +83,7 @@ class Predictor:
                 f"{directory}: the model was trained on {self.rate_hz:g} Hz data, not {float(rate_hz):g} Hz; "
                 "resample the history or use a checkpoint trained at that rate"
             )
-        fns, t_obs, dt = self.fns, self.t_obs, self.dt
+        fns, t_obs, dt, params = self.fns, self.t_obs, self.dt, self.params
 
         def history(pos, extra):
             p = pos[:, -(t_obs + windows.HISTORY_PAD) :]
@@ -87,16 +92,16 @@ class Predictor:
             origin = p[:, -1]
             return windows.History(p - origin[:, None], v, a, origin, extra[:, -t_obs:])
 
-        def ml(params, pos, extra):
+        def ml(pos, extra):
             h = history(pos, extra)
             return fns.most_likely(params, h) + h.origin[:, None]
 
-        def sample(params, pos, extra, key, n):
+        def sample(pos, extra, key, n):
             h = history(pos, extra)
             return fns.sample(params, h, key, n) + h.origin[:, None, None]
 
-        self._ml = jax.jit(ml)
-        self._sample = jax.jit(sample, static_argnums=4)
+        self._ml = jax.jit(ml)  # params closed over: compiled in, not passed per call
+        self._sample = jax.jit(sample, static_argnums=3)
 
     def _inputs(self, positions, extra):
         pos = np.asarray(positions, dtype=np.float32)
@@ -148,7 +153,7 @@ class Predictor:
     def most_likely(self, positions, extra=None) -> np.ndarray:
         """(T, 3) or (B, T, 3) absolute positions -> (T_fut, 3) or (B, T_fut, 3) absolute positions."""
         pos, ext, single = self._inputs(positions, extra)
-        out = self._finite(np.asarray(self._ml(self.params, pos, ext)), pos)
+        out = self._finite(np.asarray(self._ml(pos, ext)), pos)
         return out[0] if single else out
 
     def sample(self, positions, key: jax.Array, n: int = 20, extra=None) -> np.ndarray:
@@ -158,7 +163,7 @@ class Predictor:
         if isinstance(n, bool) or not float(n).is_integer() or n < 1:
             raise ValueError(f"n must be an integer >= 1, got {n}")
         pos, ext, single = self._inputs(positions, extra)
-        out = self._finite(np.asarray(self._sample(self.params, pos, ext, key, int(n))), pos)
+        out = self._finite(np.asarray(self._sample(pos, ext, key, int(n))), pos)
         return out[0] if single else out
 
 

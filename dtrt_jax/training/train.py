@@ -52,9 +52,9 @@ def make_meta(
     """What a checkpoint must record to rebuild its model and refuse mismatched use."""
     return {
         "model": name,
-        "model_config": dataclasses.asdict(model_cfg),
-        "window_config": dataclasses.asdict(ds.cfg),
-        "train_config": dataclasses.asdict(train_cfg),
+        "model_config": C.plain(model_cfg),  # JSON values: compared with a meta.json read back on resume
+        "window_config": C.plain(ds.cfg),
+        "train_config": C.plain(train_cfg),
         "stats": windows.stats_to_json(ds.stats),
         "rate_hz": ds.rate_hz,
         "dt": ds.dt,

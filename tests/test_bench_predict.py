@@ -1,0 +1,37 @@
+"""experiments/bench_predict.py's compiled-op count against hand-written HLO text and against the program
+XLA compiles for a function with a known number of matrix products."""
+
+import jax
+import jax.numpy as jnp
+
+from experiments import bench_predict as B
+
+HLO = """HloModule jit_f, entry_computation_layout={(f32[2]{0})->f32[2]{0}}
+
+%fused_computation (param_0: f32[2]) -> f32[2] {
+  %param_0 = f32[2]{0} parameter(0)
+  ROOT %add.1 = f32[2]{0} add(f32[2]{0} %param_0, f32[2]{0} %param_0)
+}
+
+ENTRY %main.4 (Arg_0.1: f32[2]) -> (f32[2], f32[2]) {
+  %Arg_0.1 = f32[2]{0} parameter(0)
+  %constant.2 = f32[] constant(1)
+  %fusion = f32[2]{0} fusion(f32[2]{0} %Arg_0.1), kind=kLoop, calls=%fused_computation
+  %custom-call.3 = f32[2]{0} custom-call(f32[2]{0} %fusion), custom_call_target="__cublas$gemm"
+  %bitcast.5 = f32[2]{0} bitcast(f32[2]{0} %custom-call.3)
+  %fusion.2 = f32[2]{0} fusion(f32[2]{0} %bitcast.5), kind=kLoop, calls=%fused_computation
+  ROOT %tuple.6 = (f32[2]{0}, f32[2]{0}) tuple(f32[2]{0} %fusion, f32[2]{0} %fusion.2)
+}
+"""
+
+
+def test_entry_ops_counts_the_entry_computation_without_bookkeeping():
+    assert B.entry_ops(HLO) == {"total": 3, "custom-call": 1, "fusion": 2}
+
+
+def test_entry_ops_sees_each_matrix_product_of_a_compiled_program():
+    def f(x):
+        return jnp.tanh(jnp.tanh(x @ x) @ x) @ x  # three products that cannot fuse into one another
+
+    ops = B.entry_ops(jax.jit(f).lower(jnp.ones((16, 16))).compile().as_text())
+    assert ops["total"] >= 3 and ops["total"] == sum(v for k, v in ops.items() if k != "total")
