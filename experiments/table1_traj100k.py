@@ -101,7 +101,7 @@ class Config:
     n_samples: int = 20
     """samples of the best-of-N evaluation and of the figure"""
     fig_windows: int = 6
-    """test windows shown in Fig. 3 (those turning most away from the current heading)"""
+    """test windows shown in Fig. 3 (those turning most away from the current heading; 0: no figure)"""
     evaluate: bool = True
     """evaluate after training (``--no-evaluate``: train only, e.g. on a machine with a hard time limit, then
     evaluate elsewhere with --from-checkpoints)"""
@@ -617,7 +617,7 @@ def run(a: Config) -> dict | None:
         write_text(a.results / f"{stem}.md", _markdown(report, rows))
         print(_markdown(report, rows))
     fig_models = [m for m in ("rt", "dtrt") if runs.get(m)]
-    if fig_models:
+    if fig_models and a.fig_windows > 0:  # --fig-windows 0: no figure
         idx = deviating_windows(ds.test, min(a.fig_windows, ds.test.n))
         preds = {}
         for m in fig_models:
