@@ -1,10 +1,11 @@
 #!/usr/bin/env bash
-# One GPU device call (< 10 min) of Table I training: generates the default set (seed 0, ~1 min; identical to
-# the local one), optionally runs the prediction benchmark, trains MODELS x SEEDS into runs/table1 inside the
-# working tree, and packs what the device can return (at most 8 files of 16 MiB, two folders deep): one
-# $OUT/<model>_<rate>.tgz per model and rate (its seeds' meta, logs and parameters; the optimiser state of the
-# runs a time limit cut, so that they resume on the next call or here) and $OUT/misc.tgz (logs, the
-# benchmark JSON). Carry runs/table1 back in to continue.
+# One GPU device call (< 10 min) of Table I training: generates the default set (seed 0, 12 s on an H100; it equals a
+# set generated on another machine only to float32 rounding, so its content fingerprint differs), optionally
+# runs the prediction benchmark, trains MODELS x SEEDS into runs/table1 inside the working tree, and packs what
+# the device can return (at most 8 files of 16 MiB, two folders deep): one $OUT/<model>_<rate>.tgz per model
+# and rate (its seeds' meta, logs and parameters; the optimiser state of the runs a time limit cut) and
+# $OUT/misc.tgz (logs, the benchmark JSON). A cut run resumes only next to the data file it started on (a
+# later call on the same warm machine, carrying nothing): elsewhere train.train refuses the other fingerprint.
 # Carry .whl_train (tyro, rich and their deps).
 #   MODELS="rt traj_transformer" SEEDS="0 1" LIMIT_MIN=8 BENCH=1 WINDOW="--window.stride 1" bash experiments/table1_gpu_run.sh
 # BENCH=1 first runs bench_predict (BENCH_MODELS, default all four; at most BENCH_S s), with RT's released code
@@ -15,6 +16,7 @@
 #   python experiments/table1_traj100k.py --from-checkpoints runs/table1 [--window.stride 1] --ship checkpoints
 set -uo pipefail
 T0=$(date +%s)
+MODELS=${MODELS:-rt lstm_fc traj_transformer}
 source experiments/gpu_env.sh
 MISC=/tmp/misc
 mkdir -p "$MISC"
@@ -27,7 +29,7 @@ if [ "${BENCH:-0}" = 1 ]; then
   echo "== bench done at $(( $(date +%s) - T0 )) s"
 fi
 LEFT=$(python3 -c "print(${LIMIT_MIN:-8} * 60 - ($(date +%s) - $T0))")  # seconds; LIMIT_MIN may be fractional
-python3 experiments/table1_traj100k.py --models ${MODELS:-rt lstm_fc traj_transformer} --seeds ${SEEDS:-0} \
+python3 experiments/table1_traj100k.py --models $MODELS --seeds ${SEEDS:-0} \
   --out runs/table1 --results "$MISC/results" --time-limit-min "$(python3 -c "print($LEFT/60)")" ${WINDOW:-} --no-evaluate \
   2>&1 | tee "$MISC/table1.log" | tail -80
 # One file per (rate, model) of MODELS (the device returns at most 8): finished runs without their optimiser state,
@@ -35,7 +37,7 @@ python3 experiments/table1_traj100k.py --models ${MODELS:-rt lstm_fc traj_transf
 for m in runs/table1/*hz/*; do
   [ -d "$m" ] || continue
   rate=$(basename "$(dirname "$m")"); model=$(basename "$m")
-  case " ${MODELS:-rt lstm_fc traj_transformer} " in *" $model "*) ;; *) continue ;; esac  # carried-in only
+  case " $MODELS " in *" $model "*) ;; *) continue ;; esac  # carried-in only
   ex=$(python3 - "$m" <<'PY'
 import json, pathlib, sys
 for d in sorted(pathlib.Path(sys.argv[1]).glob("seed*")):

@@ -171,6 +171,8 @@ def _train_all(a: Config, ds, data_info: dict, deadline: resumable.Deadline) -> 
             meta = checkpoint.read_meta(out) if (out / "meta.json").exists() else None
             done = _finished(meta)
             if done:  # a finished run is reused only under the configuration asked for now
+                # (not train.check_resume: the default set generated on another machine, e.g. the GPU one,
+                # equals this one only to float32 rounding, so its content fingerprint differs)
                 want = {
                     "model_config": C.plain(getattr(a, model)),
                     "train_config": C.plain(tc),
