@@ -86,3 +86,13 @@ def test_run_dagger_refuses_a_base_set_with_held_out_scenes(tmp_path, held, roun
     with pytest.raises(dagger.HeldOutError, match="held-out seed"):
         dagger.run_dagger(recipe, log=lambda m: None)
     assert not list((tmp_path / "run").glob("round_*"))
+
+
+def test_round_table_labels_name_the_basis_of_their_keys():
+    """A column labelled "total" holds the metric on the total force (`closed_loop.TOTAL` keys), the others
+    the paper's f_r: the round table once showed u_r under "θ(total f_r)"."""
+    from dtrt_jax.phrc import closed_loop, dagger
+
+    for k, lab in dagger.FIELDS:
+        assert ("total" in lab) == k.endswith(closed_loop.TOTAL), (k, lab)
+        assert ("u_r" in lab) == (k in closed_loop.ASSIST), (k, lab)

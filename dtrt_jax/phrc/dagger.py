@@ -42,11 +42,9 @@ from pathlib import Path
 from typing import NamedTuple
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from dtrt_jax import config as C
-from dtrt_jax import metrics
 from dtrt_jax.control.dcgt import DCGTParams
 from dtrt_jax.controllers import forecast_dcgt
 from dtrt_jax.data import recording_windows, recordings
@@ -160,27 +158,12 @@ def loop_controller(model: Path, runtime: C.RuntimeConfig, measured_state: bool,
     return forecast_dcgt.controller(pipe), forecast_dcgt.ForecastParams(p_r, p_h, DCGTParams.from_config(dc))
 
 
-def feedback_metrics(ep, dt: float, mcfg: C.PHRCMetricConfig = C.PHRCMetricConfig()) -> dict:
-    """θ, I_ASST, μ per episode (B,) with the game's feedback u_r = −K_r (Y − Y_ref) alone as f_r (the
-    paper's robot effort, eq. 10; ``series.aux.f_r_feedback``), keys ``*_ur``."""
-    s = ep.series
-    summ = metrics.phrc_summary(
-        jnp.asarray(s.aux.f_r_feedback), jnp.asarray(s.f_h), jnp.asarray(s.xd), dt, jnp.asarray(s.guiding),
-        mcfg.f_h_min, mcfg.f_r_min,
-    )  # fmt: skip
-    return {f"{k}_ur": np.asarray(summ[k], np.float64) for k in ("theta_deg", "i_asst", "mu_pct")}
-
-
 FIELDS = (
-    ("theta_deg_ur", "θ(u_r) [deg]"),
-    ("i_asst_ur", "I_ASST(u_r) [N]"),
-    ("mu_pct_ur", "μ(u_r) [%]"),
-    ("theta_deg", "θ(total f_r) [deg]"),
-    ("i_asst", "I_ASST(total) [N]"),
-    ("mu_pct", "μ(total) [%]"),
+    *closed_loop.ASSIST_FIELDS,
     ("w", "W [J]"),
     ("success", "success [%]"),
     ("collided", "collided [%]"),
+    ("goal_reached", "goal reached [%]"),
 )
 """the per-round held-out metrics, the paper's f_r (u_r) first"""
 
@@ -201,7 +184,7 @@ def evaluate_model(
     for a in range(0, held.n, recipe.batch):
         idx = np.arange(a, min(a + recipe.batch, held.n))
         ep = run.avoid(keys[idx], params)
-        per.append({**closed_loop.episode_metrics(ep, dt), **feedback_metrics(ep, dt)})
+        per.append(closed_loop.episode_metrics(ep, dt))
         parts.append(rec_lib.to_recording(ep, sim, held.seed, -1.0, json.dumps({"heldout": held._asdict()})))
         log(f"held-out: {idx[-1] + 1}/{held.n} episodes, {time.perf_counter() - t0:.0f} s")
     per_episode = {k: np.concatenate([p[k] for p in per]) for k in per[0]}
@@ -335,9 +318,11 @@ def run_dagger(recipe: C.DaggerRecipe, log: Callable[[str], None] = print) -> di
             model = train_round(train_set, rdir, recipe, ("human",), model_prev, log)
             timing["train_s"] = time.perf_counter() - t0
         ev_path = rdir / "eval.json"
-        if ev_path.exists():
-            report = json.loads(ev_path.read_text())
-        else:
+        report = json.loads(ev_path.read_text()) if ev_path.exists() else None
+        if report is not None and set(report["metrics"]) != {k for k, _ in FIELDS}:
+            log(f"{ev_path}: stored under another field set (before `FIELDS`), evaluated again")
+            report = None
+        if report is None:
             t0 = time.perf_counter()
             report, _ = evaluate_model(model, recipe, log)
             write_text(ev_path, json.dumps(report, indent=2))
@@ -370,7 +355,6 @@ __all__ = [
     "check_heldout",
     "check_scene_ranges",
     "evaluate_model",
-    "feedback_metrics",
     "heldout_scenes",
     "heldout_scenes_recording",
     "loop_controller",
