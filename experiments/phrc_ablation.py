@@ -195,6 +195,21 @@ VARIANTS = (
         human="intent_motion",
         measured_state=True,
     ),
+    # the upper bound in the paper's own loop (measured arm state, K_v 0): both oracles with DTRT's robot branch
+    Variant(
+        "oracle_dtrt_robot_measured_kv0",
+        f"{XH_ORACLE}, DTRT robot branch, measured arm state, K_v 0",
+        human="oracle",
+        measured_state=True,
+        velocity_gain=0.0,
+    ),
+    Variant(
+        "motion_oracle_dtrt_robot_measured_kv0",
+        f"{MOTION_ORACLE}, DTRT robot branch, measured arm state, K_v 0",
+        human="intent_motion",
+        measured_state=True,
+        velocity_gain=0.0,
+    ),
     Variant("measured_tank", "DTRT, measured arm state, energy tank", measured_state=True, energy_tank=True),
     Variant(
         "measured_kv0_tank",
@@ -218,6 +233,16 @@ SENSITIVITY = tuple(
 (`config.human_sensitivity`: each assumption of `HumanConfig` at its low or high value, the relaxing and
 reaction-lag worlds); not in the default rows (``--rows sens_...``)"""
 BY_NAME = {v.name: v for v in VARIANTS + SENSITIVITY}
+DEFAULT_ROWS = (
+    "oracle", "oracle_dtrt_robot", "oracle_measured", "oracle_dtrt_robot_measured", "oracle_dtrt_robot_measured_kv0",
+    "motion_oracle", "motion_oracle_dtrt_robot", "motion_oracle_measured", "motion_oracle_dtrt_robot_measured",
+    "motion_oracle_dtrt_robot_measured_kv0", "measured_kv0", "fade4", "dtrt", "measured", "measured_fade4",
+    "relaxing", "reaction_lag", "oracle_measured_relaxing", "oracle_measured_reaction_lag", "measured_tank",
+    "measured_kv0_tank",
+)  # fmt: skip
+"""the rows reported in ``results/phrc_ablation.md`` (under the cited human): the fair-oracle grid and its
+paper-loop cells, the learned loops the selection compares, the human's behaviour worlds, the tank; the other
+`VARIANTS` (lookahead, κ, the robot's reference, the world, K_v fades) run with ``--rows``"""
 TANK = C.EnergyTankConfig()
 """the tank rows' constants (`config.EnergyTankConfig`'s defaults: assumptions from the task's energy scale,
 fixed before any tank row ran)"""
@@ -229,7 +254,7 @@ ORACLE_HORIZON = 12
 
 @dataclasses.dataclass(frozen=True)
 class Config(chunked.ChunkedConfig):
-    rows: tuple[str, ...] = tuple(v.name for v in VARIANTS)
+    rows: tuple[str, ...] = DEFAULT_ROWS
     n: int = 256
     """avoid scenes per row"""
     chunk: int = 64
