@@ -50,8 +50,6 @@ class Stage:
 
 
 RELATIVE_ROBOT = "checkpoints/dtrt_phrc_relative/robot"
-FRESH = {"n": 1024, "chunk": 128, "seed": 9000, "backend": "cpu"}
-"""the final evaluation's scenes: a seed no tuning or selection saw"""
 PHRC_SEEDS = ("checkpoints/dtrt_phrc", "checkpoints/dtrt_phrc_seed0", "checkpoints/dtrt_phrc_seed2")
 """DTRT's three pHRC training seeds (the first, seed 1, chosen by closed-loop validation on scene seed 2000)"""
 
@@ -71,13 +69,14 @@ def _experiments():
         differentiable_alpha,
         drawing,
         phrc_ablation,
+        phrc_final,
         phrc_metrics,
         sweep_kappa_alpha,
         table1_traj100k,
         table2_phrc,
     )
 
-    mods = (table1_traj100k, table2_phrc, phrc_metrics, phrc_ablation, sweep_kappa_alpha,
+    mods = (table1_traj100k, table2_phrc, phrc_metrics, phrc_ablation, phrc_final, sweep_kappa_alpha,
             differentiable_alpha, cotransport, drawing)  # fmt: skip
     return {m.__name__.rsplit(".", 1)[1]: m for m in mods}
 
@@ -147,7 +146,7 @@ def stages(quick: bool) -> list[Stage]:
         what="DTRT's pHRC branches and Franceschi's LSTM+FC",
     )
     ck = {"cotransport": "checkpoints/dtrt_cotransport", "drawing": "checkpoints/dtrt_drawing"}
-    phrc, fresh = ("checkpoints/dtrt_phrc",), "results/phrc_fresh"
+    phrc = ("checkpoints/dtrt_phrc",)
     rest = [
         experiment(
             "table2", ex["table2_phrc"].Config(), ("results/table2.md", "results/table2.csv", "results/fig4_phrc.png"),
@@ -167,15 +166,10 @@ def stages(quick: bool) -> list[Stage]:
             needs=(*phrc, RELATIVE_ROBOT),
         ),
         experiment(
-            "phrc_fresh", ex["phrc_metrics"].Config(**FRESH, out=p(fresh)),
-            (f"{fresh}/phrc_metrics.md", f"{fresh}/fig5_phrc.png"),
-            f"every method, the shipped DTRT loop, on {FRESH['n']} scenes of a seed no selection used",
-            needs=phrc,
-        ),
-        experiment(
-            "phrc_fresh_paper_law",
-            ex["phrc_metrics"].Config(**FRESH, methods=("dtrt",), runtime="paper", out=p(f"{fresh}/paper_law")),
-            (f"{fresh}/paper_law/phrc_metrics.md",), "DTRT with the paper's law (K_v 0) on the same fresh scenes",
+            "phrc_final", ex["phrc_final"].Config(backend="cpu"),
+            ("results/phrc_final.md", "results/phrc_final.png", "results/phrc_selection.json"),
+            "the shipped loop (chosen by the committed rule), the paper-faithful loop and every baseline, both "
+            "scenarios, on 1024 scenes no tuning or selection saw",
             needs=phrc,
         ),
         experiment(
