@@ -183,7 +183,10 @@ def _race(tmp_path, out, hold: str, first_argv, second_argv):
     return out2, err2
 
 
-@pytest.mark.parametrize("more", [(), ("--no-resume",)], ids=["resume", "no-resume"])
+@pytest.mark.parametrize(
+    "more",  # --no-resume takes the same lock path (41 s under load): slow
+    [pytest.param((), id="resume"), pytest.param(("--no-resume",), id="no-resume", marks=pytest.mark.slow)],
+)
 def test_two_trainings_into_one_run_folder_exactly_one_proceeds(more, data, tmp_path):
     """The first run is held at its first checkpoint save (meta.json and log records written, the entry
     listed); a second run into the same --out, resuming or not, is refused naming the folder and touches
