@@ -55,13 +55,13 @@ for stage in ${STAGES:-sim predict care sweep grad}; do
       # $SWEEP_RUNS, each "<name>:<cache>:<flags>": a fresh --out per run; the cache folder names which runs
       # share compiled programs (a run after another of the same cache finds them: warm); flags "at0" add
       # --xla_gpu_autotune_level=0 (XLA picks GEMM kernels without timing candidates). Walls -> sweep_walls.txt
-      for spec in ${SWEEP_RUNS:-default:c1:- at0:c2:at0 at0warm:c2:at0}; do
+      for spec in ${SWEEP_RUNS:-cold:c1:- warm:c1:-}; do
         IFS=: read -r name cache flags <<< "$spec"
         L=$(left); [ "$L" -lt 90 ] && { echo "== sweep $name skipped: ${L}s left"; continue; }
         xla="${XLA_FLAGS:-}"; [ "$flags" = at0 ] && xla="$xla --xla_gpu_autotune_level=0"
         t0=$(date +%s.%N)
         XLA_FLAGS="$xla" DTRT_JAX_CACHE="/tmp/cache_$cache" timeout $(cap sweep) python3 experiments/sweep_kappa_alpha.py \
-          --n 1024 --chunk ${SWEEP_CHUNK:-256} --backend mjx --out "$MISC/sweep_$name" --deadline-s $(( L - 70 )) 2>&1 \
+          --n 1024 --chunk ${SWEEP_CHUNK:-1024} --backend mjx --out "$MISC/sweep_$name" --deadline-s $(( L - 70 )) 2>&1 \
           | grep -v "import warp\|import mujoco_warp" | tee "$MISC/sweep_$name.log" | sed -n 1,5p
         echo "$name cache=$cache flags=$flags wall_s=$(python3 -c "import time; print(round(time.time() - $t0, 1))")" \
           | tee -a "$MISC/sweep_walls.txt"
