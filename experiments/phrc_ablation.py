@@ -204,6 +204,14 @@ VARIANTS = (
         velocity_gain=0.0,
     ),
     Variant(
+        "oracle_measured_kv0",
+        f"{XH_ORACLE}, nominal robot path, measured arm state, K_v 0",
+        human="oracle",
+        robot="nominal",
+        measured_state=True,
+        velocity_gain=0.0,
+    ),
+    Variant(
         "motion_oracle_dtrt_robot_measured_kv0",
         f"{MOTION_ORACLE}, DTRT robot branch, measured arm state, K_v 0",
         human="intent_motion",
@@ -235,7 +243,7 @@ reaction-lag worlds); not in the default rows (``--rows sens_...``)"""
 BY_NAME = {v.name: v for v in VARIANTS + SENSITIVITY}
 DEFAULT_ROWS = (
     "oracle", "oracle_dtrt_robot", "oracle_measured", "oracle_dtrt_robot_measured", "oracle_dtrt_robot_measured_kv0",
-    "motion_oracle", "motion_oracle_dtrt_robot", "motion_oracle_measured", "motion_oracle_dtrt_robot_measured",
+    "oracle_measured_kv0", "motion_oracle", "motion_oracle_dtrt_robot", "motion_oracle_measured", "motion_oracle_dtrt_robot_measured",
     "motion_oracle_dtrt_robot_measured_kv0", "measured_kv0", "fade4", "dtrt", "measured", "measured_fade4",
     "relaxing", "reaction_lag", "oracle_measured_relaxing", "oracle_measured_reaction_lag", "measured_tank",
     "measured_kv0_tank",
@@ -745,10 +753,7 @@ def run(cfg: Config) -> dict:
         except ImportError as e:
             print(f"figure skipped ({e})")
     for r in rows:
-        a = r["aggregate"]
-        print(f"{r['label'][:52]:52s} θ(u_r) {closed_loop.fmt(a['theta_deg'])}  μ(u_r) {closed_loop.fmt(a['mu_pct'])}  "
-              f"I(u_r) {closed_loop.fmt(a['i_asst'])}  θ(total) {closed_loop.fmt(a['theta_deg_total'])}  "
-              f"μ(total) {closed_loop.fmt(a['mu_pct_total'])}  W {closed_loop.fmt(a['w'])}  success {closed_loop.fmt(a['success'])}")  # fmt: skip
+        print(closed_loop.summary_line(r["label"], r["aggregate"]))
     return report
 
 

@@ -248,11 +248,13 @@ def baseline_row(name: str, scenario: str, cfg: Config):
 
 def rows_of(cfg: Config, chosen: Candidate, faithful: Candidate) -> list[dict]:
     """Every row of the table: {tag, label, kind, scenario, build} (build -> (sim, make, fingerprint))."""
-    dtrt = [("chosen", chosen, f"DTRT, shipped loop: {chosen.variant.label} (`{chosen.name}`)")]
+
+    def label(role: str, c: Candidate) -> str:
+        return f"DTRT, {role}: {c.variant.label.removeprefix('DTRT, ')} (`{c.name}`)"
+
+    dtrt = [("chosen", chosen, label("shipped loop", chosen))]
     if faithful.name != chosen.name:
-        dtrt.append(
-            ("faithful", faithful, f"DTRT, paper-faithful loop: {faithful.variant.label} (`{faithful.name}`)")
-        )
+        dtrt.append(("faithful", faithful, label("paper-faithful loop", faithful)))
     rows = []
     for s in cfg.scenarios:
         for kind, c, label in dtrt:
@@ -481,10 +483,7 @@ def run(cfg: Config) -> dict:
         except ImportError as e:
             print(f"figure skipped ({e})")
     for r in rows:
-        a = r["aggregate"]
-        print(f"{r['scenario']:9s} {r['label'][:50]:50s} θ(u_r) {closed_loop.fmt(a['theta_deg'])}  μ(u_r) "
-              f"{closed_loop.fmt(a['mu_pct'])}  I(u_r) {closed_loop.fmt(a['i_asst'])}  W {closed_loop.fmt(a['w'])}  "
-              f"success {closed_loop.fmt(a['success'])}  collided {closed_loop.fmt(a['collided'])}")  # fmt: skip
+        print(closed_loop.summary_line(f"{r['scenario']:9s} {r['label']}", r["aggregate"], 60))
     return report
 
 

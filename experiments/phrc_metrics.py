@@ -239,13 +239,7 @@ def run(cfg: Config) -> dict:
         if p is not None:
             print(f"wrote {p}")
     for n, r in results.items():
-        a = r["aggregate"]
-        print(
-            f"{catalog.LABELS[n]:28s} θ(u_r) {closed_loop.fmt(a['theta_deg'])}  I_ASST(u_r) {closed_loop.fmt(a['i_asst'])}  "
-            f"μ(u_r) {closed_loop.fmt(a['mu_pct'])}  θ(total) {closed_loop.fmt(a['theta_deg_total'])}  "
-            f"μ(total) {closed_loop.fmt(a['mu_pct_total'])}  "
-            f"W {closed_loop.fmt(a['w'])}  collided {closed_loop.fmt(a['collided'])}%  success {closed_loop.fmt(a['success'])}%"
-        )
+        print(closed_loop.summary_line(catalog.LABELS[n], r["aggregate"], 28))
     return {"meta": meta, "results": results}
 
 

@@ -186,6 +186,14 @@ def fmt(r: dict) -> str:
     return f"{r['mean']:.2f} ± {r['ci']:.2f}"
 
 
+def summary_line(label: str, agg: dict, width: int = 52) -> str:
+    """One console line of an aggregated row (``agg``: `aggregate`'s output): θ, μ, I_ASST on the paper's f_r,
+    θ and μ on the total force, W, success and collided; the label cut or padded to ``width``."""
+    keys = (("theta_deg", "θ(u_r)"), ("mu_pct", "μ(u_r)"), ("i_asst", "I(u_r)"), ("theta_deg" + TOTAL, "θ(total)"),
+            ("mu_pct" + TOTAL, "μ(total)"), ("w", "W"), ("success", "success"), ("collided", "collided"))  # fmt: skip
+    return f"{label[:width]:{width}s} " + "  ".join(f"{name} {fmt(agg[k])}" for k, name in keys if k in agg)
+
+
 def pred_series(name: str, aux) -> np.ndarray:
     """The recorded predictions of one episode (its ``series.aux``) as (T, F, 3) positions (F = 1 for
     one-step estimators, F = 0 for methods without a prediction)."""
@@ -248,6 +256,7 @@ __all__ = [
     "both_bases",
     "episode_metrics",
     "fmt",
+    "summary_line",
     "force_roughness",
     "mean_ci",
     "method_fingerprint",
