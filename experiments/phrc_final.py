@@ -135,28 +135,18 @@ class Candidate(NamedTuple):
 
 
 def human_target(dtrt_dir: Path) -> str:
-    """The human branch's training target (``human/meta.json``'s ``target``; "arm" when it names none, as
-    before `PHRCWindowConfig.target` existed)."""
+    """The human branch's training target, ``human/meta.json``'s ``data.target`` (`PHRCWindowConfig.target`;
+    "arm" where the meta names none, as before that field existed)."""
     p = Path(dtrt_dir) / "human" / "meta.json"
     if not p.exists():
         raise FileNotFoundError(f"{p}: the human branch's meta.json (needed to tell a privileged branch)")
-    text = p.read_text()
     try:
-        meta = json.loads(text)
+        meta = json.loads(p.read_text())
     except json.JSONDecodeError as e:
         raise ValueError(f"{p}: not JSON ({e})") from None
-    found = _find_key(meta, "target")
-    return "arm" if found is None else str(found)
-
-
-def _find_key(d, key: str):
-    if isinstance(d, dict):
-        if key in d and isinstance(d[key], str):
-            return d[key]
-        for v in d.values():
-            if (r := _find_key(v, key)) is not None:
-                return r
-    return None
+    data = meta.get("data") if isinstance(meta, dict) else None
+    target = data.get("target", "arm") if isinstance(data, dict) else "arm"
+    return str(target)
 
 
 def candidates_of(report: dict, path: Path) -> list[Candidate]:
@@ -186,7 +176,16 @@ def gather(paths: tuple[Path, ...], log=print) -> tuple[list[Candidate], list[st
             missing.append(str(p))
             log(f"selection: {p} not found, left out")
             continue
-        cands += candidates_of(json.loads(Path(p).read_text()), Path(p))
+        try:
+            report = json.loads(Path(p).read_text())
+            rows = report["rows"]
+        except (json.JSONDecodeError, KeyError, TypeError) as e:
+            raise ValueError(
+                f"{p}: not an ablation report (experiments/phrc_ablation.py's JSON): {e!r}"
+            ) from None
+        if not isinstance(rows, list):
+            raise ValueError(f"{p}: 'rows' is {type(rows).__name__}, expected a list of rows")
+        cands += candidates_of(report, Path(p))
     return cands, missing
 
 
@@ -213,7 +212,7 @@ def scenario_sim(scenario: str, base: C.SimConfig) -> C.SimConfig:
 
 
 def dtrt_row(c: Candidate, scenario: str, cfg: Config):
-    """(tag, sim config, compute factory, fingerprint) of a DTRT row, built as the ablation built it."""
+    """(sim config, compute factory, fingerprint) of a DTRT row, built as the ablation built it."""
     sim_cfg = scenario_sim(
         scenario, C.sim_preset(c.variant.world, C.SimConfig(duration=cfg.duration, record_series=True))
     )

@@ -33,7 +33,7 @@ def row(name, human="dtrt", robot="dtrt", world="published", **a):
 def branches(tmp_path, name, target=None):
     d = tmp_path / name
     (d / "human").mkdir(parents=True)
-    meta = {"train": {"window": {"target": target}}} if target else {"train": {}}
+    meta = {"data": {"target": target}} if target else {"data": {}}
     (d / "human" / "meta.json").write_text(json.dumps(meta))
     return d
 
@@ -63,10 +63,16 @@ def test_a_branch_trained_on_the_simulators_x_h_is_privileged(tmp_path):
     assert cands[0].privileged
 
 
-def test_a_report_on_other_scenes_is_refused(tmp_path):
+def test_a_report_on_other_scenes_or_not_a_report_is_refused(tmp_path):
     d = branches(tmp_path, "shipped")
     with pytest.raises(ValueError, match="seed 1000"):
         F.candidates_of(report(d, [row("fade4", mu=1.0)], seed=1000), tmp_path / "r.json")
+    bad = tmp_path / "bad.json"
+    bad.write_text('{"meta": {}}')
+    with pytest.raises(ValueError, match="bad.json.*not an ablation report"):
+        F.gather((bad,))
+    missing, log = tmp_path / "none.json", []
+    assert F.gather((missing,), log.append) == ([], [str(missing)]) and "not found" in log[0]
 
 
 def test_choice_skips_privileged_and_failing_rows_and_falls_back(tmp_path):
