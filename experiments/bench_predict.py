@@ -250,6 +250,20 @@ def bench_model(name: str, a: Config) -> dict:
             a.hlo_dir / f"{name}_most_likely_b4096_baked_{jax.default_backend()}.hlo.txt",
             compiled_b.as_text(),
         )
+    if (
+        name == "dtrt"
+    ):  # the bfloat16 option (`compute_dtype`; its accuracy: experiments/bf16_table1_check.py)
+        half = registry.build(name, cfg, stats, 8, 12, dt, compute_dtype="bfloat16")
+        baked16 = jax.jit(lambda h: half.most_likely(params, h))
+        out["most_likely_b1_baked_bf16_pipelined"] = _pipelined(lambda: baked16(h1))
+        lat_b = _latency(lambda: baked16(hb), 50 if jax.default_backend() != "cpu" else 5, warmup=2)
+        out["most_likely_b4096_baked_bf16"] = {**lat_b, "windows_per_s": 4096 / (lat_b["mean_ms"] / 1e3)}
+        out["most_likely_b4096_baked_bf16_pipelined"] = _pipelined(lambda: baked16(hb), 20)
+        cost = baked16.lower(hb).compile().cost_analysis()
+        cost = cost[0] if isinstance(cost, list) else cost
+        out["most_likely_b4096_baked_bf16_cost"] = {
+            k: float(v) for k, v in (cost or {}).items() if k in _COST_KEYS
+        }
 
     # Training throughput at batch 256 on synthetic windows of the right shapes.
     tc = C.TrainConfig(batch_size=256, steps_per_call=50)

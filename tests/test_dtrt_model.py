@@ -246,3 +246,27 @@ def test_robot_branch_ignores_force_and_human_branch_needs_it(ds):
         dtrt_branches.make_model(dataclasses.replace(TINY, role="human"), ds.stats, 8, 12, ds.dt)
     with pytest.raises(ValueError, match="role"):
         dtrt_branches.make_model(dataclasses.replace(TINY, role="arm"), ds.stats, 8, 12, ds.dt)
+
+
+def test_bfloat16_predictions_are_a_named_option_close_to_float32(ds, model):
+    """``compute_dtype="bfloat16"`` runs the network's products in bfloat16 (the jaxpr's dot_generals) and
+    returns float32 positions close to float32's; float32 stays the default; other names are refused."""
+    fns, params, w = model
+    half = registry.build("dtrt", TINY, ds.stats, 8, 12, ds.dt, compute_dtype="bfloat16")
+    h = w.history()
+
+    def dot_dtypes(f):  # the result dtype of every dot_general in the prediction's jaxpr (nested ones too)
+        text = str(jax.make_jaxpr(f.most_likely)(params, h))
+        return {ln.split(":", 1)[1].split("[", 1)[0] for ln in text.splitlines() if "= dot_general" in ln}
+
+    # (jax.nn.dot_product_attention takes its logits in float32 whatever the inputs: those stay f32)
+    assert dot_dtypes(fns) == {"f32"} and "bf16" in dot_dtypes(half), (dot_dtypes(fns), dot_dtypes(half))
+    full, low = np.asarray(jax.jit(fns.most_likely)(params, h)), jax.jit(half.most_likely)(params, h)
+    assert low.dtype == jnp.float32
+    motion = np.abs(full).max()  # positions relative to the last observed point
+    err = np.abs(np.asarray(low) - full).max()
+    assert 0.0 < err <= 0.05 * motion, (err, motion)
+    with pytest.raises(ValueError, match="compute_dtype"):
+        registry.build("dtrt", TINY, ds.stats, 8, 12, ds.dt, compute_dtype="float16")
+    with pytest.raises(ValueError, match="dtrt only"):
+        registry.build("rt", C.RTConfig(), ds.stats, 8, 12, ds.dt, compute_dtype="bfloat16")

@@ -44,8 +44,16 @@ class _MotionHistory:
         return getattr(self._h, name)
 
 
-def make_model(cfg: C.DTRTConfig, stats: base.StatsLike, t_obs: int, t_fut: int, dt: float) -> base.ModelFns:
-    """The branch named by ``cfg.role`` as :class:`~dtrt_jax.models.base.ModelFns`."""
+def make_model(
+    cfg: C.DTRTConfig,
+    stats: base.StatsLike,
+    t_obs: int,
+    t_fut: int,
+    dt: float,
+    compute_dtype: str = "float32",
+) -> base.ModelFns:
+    """The branch named by ``cfg.role`` as :class:`~dtrt_jax.models.base.ModelFns` (``compute_dtype``: the
+    predictions' network dtype, `transformer_cvae.make_model`)."""
     if cfg.role not in ROLES:
         raise ValueError(f"DTRT role must be one of {ROLES}, got {cfg.role!r}")
     n_extra = int(np.asarray(stats.in_mean).shape[0]) - 9
@@ -54,7 +62,7 @@ def make_model(cfg: C.DTRTConfig, stats: base.StatsLike, t_obs: int, t_fut: int,
             raise ValueError(
                 "the human branch needs force channels in the data (extra features); this data has none"
             )
-        return transformer_cvae.make_model(cfg.branch, stats, t_obs, t_fut, dt)
+        return transformer_cvae.make_model(cfg.branch, stats, t_obs, t_fut, dt, compute_dtype)
     motion = _MotionOnly(
         in_mean=np.asarray(stats.in_mean)[:9],
         in_std=np.asarray(stats.in_std)[:9],
@@ -62,7 +70,7 @@ def make_model(cfg: C.DTRTConfig, stats: base.StatsLike, t_obs: int, t_fut: int,
         abs_mean=stats.abs_mean,
         abs_std=stats.abs_std,
     )
-    fns = transformer_cvae.make_model(cfg.branch, motion, t_obs, t_fut, dt)
+    fns = transformer_cvae.make_model(cfg.branch, motion, t_obs, t_fut, dt, compute_dtype)
     if n_extra == 0:
         return fns
     return base.ModelFns(

@@ -62,8 +62,16 @@ def config_class(name: str) -> type:
     return MODELS[name][0]
 
 
-def build(name: str, cfg, stats: base.StatsLike, t_obs: int, t_fut: int, dt: float) -> base.ModelFns:
+def build(
+    name: str, cfg, stats: base.StatsLike, t_obs: int, t_fut: int, dt: float, compute_dtype: str = "float32"
+) -> base.ModelFns:
+    """The model's functions; ``compute_dtype`` "bfloat16" (DTRT only): its predictions' network in bfloat16
+    (`models.transformer_cvae.make_model`), a named option, never the default."""
     cls, factory = MODELS[name] if name in MODELS else (config_class(name), None)
     if not isinstance(cfg, cls):
         raise ValueError(f"model {name!r} takes a {cls.__name__}, got {type(cfg).__name__}")
+    if compute_dtype != "float32":
+        if name != "dtrt":
+            raise ValueError(f"compute_dtype {compute_dtype!r} is offered for dtrt only, not {name!r}")
+        return factory(cfg, stats, t_obs, t_fut, dt, compute_dtype)
     return factory(cfg, stats, t_obs, t_fut, dt)

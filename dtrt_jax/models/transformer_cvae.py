@@ -59,7 +59,7 @@ class Embed(nn.Module):
         w1, b1 = _Weights(name="Dense_0")((x.shape[-1], d_feat))
         w2, b2 = _Weights(name="Dense_1")((self.d_model, self.d_model))
         w2a, w2b = w2[:d_feat], w2[d_feat:]
-        pe = base.sinusoidal_encoding(t, self.d_pos)  # (T, d_pos)
+        pe = jnp.asarray(base.sinusoidal_encoding(t, self.d_pos), w2b.dtype)  # (T, d_pos), the weights' dtype
         return x @ (w1 @ w2a) + (b1 @ w2a + pe @ w2b + b2)
 
 
@@ -221,7 +221,7 @@ class TransformerCVAE(nn.Module):
         bias = (jnp.einsum("o,toe->e", b_c, w_p3) + b_p) @ w_qc + b_q
         q = (z @ w_qz + x.reshape(*x.shape[:-2], -1) @ (w_x.reshape(-1, d) @ w_qc) + bias)[..., None, :]
         t = self.t_obs + np.arange(self.t_fut, dtype=np.float32)
-        return q + self.query_pos(base.sinusoidal_encoding(t, self.cfg.d_pos))
+        return q + self.query_pos(jnp.asarray(base.sinusoidal_encoding(t, self.cfg.d_pos), q.dtype))
 
     def decode_tokens(self, q: jax.Array, memory: jax.Array) -> jax.Array:
         """Query tokens (B, T_fut, d) -> raw GMM parameters (B, T_fut, n_raw). Step k attends to steps <= k."""
@@ -246,11 +246,41 @@ def kl_diag_gaussians(mu_q, lv_q, mu_p, lv_p) -> jax.Array:
     return 0.5 * jnp.sum(lv_p - lv_q + (jnp.exp(lv_q) + (mu_q - mu_p) ** 2) / jnp.exp(lv_p) - 1.0, axis=-1)
 
 
+COMPUTE_DTYPES = {"float32": jnp.float32, "bfloat16": jnp.bfloat16}
+"""the dtypes `make_model`'s predictions may run the network in"""
+
+
+def compute_dtype(name: str):
+    """The jnp dtype of a `COMPUTE_DTYPES` name (a ValueError naming the choices otherwise)."""
+    if name not in COMPUTE_DTYPES:
+        raise ValueError(f"compute_dtype must be one of {sorted(COMPUTE_DTYPES)}, got {name!r}")
+    return COMPUTE_DTYPES[name]
+
+
 def make_model(
-    cfg: C.TransformerCVAEConfig, stats: base.StatsLike, t_obs: int, t_fut: int, dt: float
+    cfg: C.TransformerCVAEConfig,
+    stats: base.StatsLike,
+    t_obs: int,
+    t_fut: int,
+    dt: float,
+    compute_dtype_name: str = "float32",
 ) -> base.ModelFns:
-    """The branch as pure functions. ``stats`` (standardisation) and ``dt`` are baked in as constants."""
+    """The branch as pure functions. ``stats`` (standardisation) and ``dt`` are baked in as constants.
+
+    ``compute_dtype_name`` "bfloat16" runs the network of the predictions (``most_likely``, ``sample``) in
+    bfloat16: the weights and the standardised features are cast to it, every product and activation of
+    the embedding, the blocks and the heads is bfloat16 (the attention logits are formed in float32, as
+    ``jax.nn.dot_product_attention`` does; LayerNorm's and the pooling's means accumulate in float32, as
+    ``jnp.mean`` does), and the head's raw output is cast back to float32 before the mixture is
+    read and its displacements are integrated to positions. Training (``loss``) stays float32."""
     module = TransformerCVAE(cfg, t_obs, t_fut)
+    cdt = compute_dtype(compute_dtype_name)
+
+    def cast(params):
+        if cdt == jnp.float32:
+            return params
+        return jax.tree.map(lambda a: a.astype(cdt) if jnp.issubdtype(a.dtype, jnp.floating) else a, params)
+
     n_feat = base.n_features(stats, cfg.absolute_position)
     vel_std = np.asarray(stats.in_std)[3:6]
     if cfg.output == "displacement":
@@ -274,7 +304,7 @@ def make_model(
 
     def mixture(params, z, x, memory):
         raw = module.apply(params, z, x, memory, method=TransformerCVAE.decode)
-        return gmm.from_raw(raw, K, 3, cfg.covariance)
+        return gmm.from_raw(raw.astype(jnp.float32), K, 3, cfg.covariance)
 
     def loss(params, w, key, step):
         x = features(w)
@@ -298,12 +328,12 @@ def make_model(
         return jnp.cumsum(d, axis=-2) if cfg.output == "displacement" else d
 
     def most_likely(params, h):
-        x = features(h)
+        params, x = cast(params), features(h).astype(cdt)
         memory, (mu_p, _) = module.apply(params, x, method=TransformerCVAE.encode_past)
         return integrate(gmm.heaviest_mean(mixture(params, mu_p, x, memory)))
 
     def sample(params, h, key, n):
-        x = features(h)
+        params, x = cast(params), features(h).astype(cdt)
         memory, (mu_p, lv_p) = module.apply(params, x, method=TransformerCVAE.encode_past)
 
         def one(k):

@@ -191,16 +191,25 @@ def prediction_errors(eval_fn, params, w: windows.Windows, key: jax.Array, batch
 
 
 def evaluate_checkpoint(
-    directory, ts: traj100k.TrajectorySet, n_samples: int = 20, split: str = "test"
+    directory,
+    ts: traj100k.TrajectorySet,
+    n_samples: int = 20,
+    split: str = "test",
+    compute_dtype: str = "float32",
 ) -> dict:
     """ML and best-of-N ADE/FDE (mm) of a checkpoint on a data file's test windows, under the checkpoint's
-    own windowing protocol. Refuses a data file whose rate does not match the model's."""
+    own windowing protocol. Refuses a data file whose rate does not match the model's. ``compute_dtype``
+    "bfloat16": the predictions' network in bfloat16 (`models.registry.build`; DTRT only)."""
     from dtrt_jax.training import predictor
 
     if isinstance(n_samples, bool) or not isinstance(n_samples, int) or n_samples < 1:
         raise ValueError(f"n_samples (best-of-N) must be an integer >= 1, got {n_samples!r}")
     fns, params, meta = predictor.load_params(directory)
     _, model_cfg, wcfg, stats = predictor.build_from_meta(meta)
+    if compute_dtype != "float32":
+        fns = registry.build(
+            meta["model"], model_cfg, stats, wcfg.t_obs, wcfg.t_fut, float(meta["dt"]), compute_dtype
+        )
     extras = registry.build_extras(meta["model"], model_cfg, stats, wcfg.t_obs, wcfg.t_fut, float(meta["dt"]))
     rate = ts.frequency / wcfg.stride
     if abs(rate - meta["rate_hz"]) > 1e-6:
@@ -217,6 +226,7 @@ def evaluate_checkpoint(
         "split": split,
         "protocol": {"rate_hz": ds.rate_hz, "t_obs": wcfg.t_obs, "t_fut": wcfg.t_fut, "stride": wcfg.stride},
         "n_windows": errs["n_windows"],
+        "compute_dtype": compute_dtype,
         "most_likely": {"ade_mm": errs["ml_ade_mm"], "fde_mm": errs["ml_fde_mm"]},
     }
     if "min_ade_mm" in errs:
