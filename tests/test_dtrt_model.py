@@ -270,3 +270,18 @@ def test_bfloat16_predictions_are_a_named_option_close_to_float32(ds, model):
         registry.build("dtrt", TINY, ds.stats, 8, 12, ds.dt, compute_dtype="float16")
     with pytest.raises(ValueError, match="dtrt only"):
         registry.build("rt", C.RTConfig(), ds.stats, 8, 12, ds.dt, compute_dtype="bfloat16")
+
+
+def test_load_predictor_offers_bfloat16_and_refuses_other_names(tmp_path):
+    """The shipped DTRT checkpoint through the public API in bfloat16: float32 positions within 2 mm of the
+    float32 predictor's on one history (Table I's bound is checked by experiments/bf16_table1_check.py)."""
+    import dtrt_jax
+
+    h = np.cumsum(np.full((10, 3), 0.01), axis=0)
+    full = dtrt_jax.load_predictor("checkpoints/dtrt_traj100k", rate_hz=10).most_likely(h)
+    half = dtrt_jax.load_predictor(
+        "checkpoints/dtrt_traj100k", rate_hz=10, compute_dtype="bfloat16"
+    ).most_likely(h)
+    assert half.dtype == np.float32 and 0.0 < np.abs(half - full).max() < 2e-3
+    with pytest.raises(ValueError, match="compute_dtype must be one of"):
+        dtrt_jax.load_predictor("checkpoints/dtrt_traj100k", compute_dtype="fp8")

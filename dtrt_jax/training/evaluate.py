@@ -204,12 +204,8 @@ def evaluate_checkpoint(
 
     if isinstance(n_samples, bool) or not isinstance(n_samples, int) or n_samples < 1:
         raise ValueError(f"n_samples (best-of-N) must be an integer >= 1, got {n_samples!r}")
-    fns, params, meta = predictor.load_params(directory)
+    fns, params, meta = predictor.load_params(directory, compute_dtype)
     _, model_cfg, wcfg, stats = predictor.build_from_meta(meta)
-    if compute_dtype != "float32":
-        fns = registry.build(
-            meta["model"], model_cfg, stats, wcfg.t_obs, wcfg.t_fut, float(meta["dt"]), compute_dtype
-        )
     extras = registry.build_extras(meta["model"], model_cfg, stats, wcfg.t_obs, wcfg.t_fut, float(meta["dt"]))
     rate = ts.frequency / wcfg.stride
     if abs(rate - meta["rate_hz"]) > 1e-6:

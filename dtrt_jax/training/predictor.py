@@ -30,17 +30,18 @@ import numpy as np
 
 from dtrt_jax import config as C
 from dtrt_jax.data import fields, windows
-from dtrt_jax.models import registry
+from dtrt_jax.models import registry, transformer_cvae
 from dtrt_jax.training import checkpoint
 
 
-def build_from_meta(meta: dict):
-    """(ModelFns, model config, window config, stats) of a checkpoint's meta.json."""
+def build_from_meta(meta: dict, compute_dtype: str = "float32"):
+    """(ModelFns, model config, window config, stats) of a checkpoint's meta.json (``compute_dtype``: the
+    predictions' network dtype, `models.registry.build`)."""
     name = meta["model"]
     model_cfg = C.from_dict(registry.config_class(name), meta["model_config"], "model_config")
     wcfg = C.from_dict(C.WindowConfig, meta["window_config"], "window_config")
     stats = windows.stats_from_json(meta["stats"])
-    fns = registry.build(name, model_cfg, stats, wcfg.t_obs, wcfg.t_fut, float(meta["dt"]))
+    fns = registry.build(name, model_cfg, stats, wcfg.t_obs, wcfg.t_fut, float(meta["dt"]), compute_dtype)
     return fns, model_cfg, wcfg, stats
 
 
@@ -52,11 +53,12 @@ def dummy_history(t_obs: int, n_extra: int, batch: int = 2) -> windows.Windows:
     )
 
 
-def load_params(directory: str | os.PathLike):
-    """(ModelFns, params, meta) of a checkpoint's best parameters."""
+def load_params(directory: str | os.PathLike, compute_dtype: str = "float32"):
+    """(ModelFns, params, meta) of a checkpoint's best parameters (``compute_dtype``: `build_from_meta`)."""
+    transformer_cvae.compute_dtype(compute_dtype)  # a bad name is the caller's error, not the checkpoint's
     meta = checkpoint.read_meta(directory)
     try:
-        fns, _, wcfg, stats = build_from_meta(meta)
+        fns, _, wcfg, stats = build_from_meta(meta, compute_dtype)
     except (KeyError, TypeError, ValueError) as e:
         raise checkpoint.CheckpointError(
             f"{directory}: meta.json does not describe a buildable model ({e})"
@@ -70,9 +72,11 @@ def load_params(directory: str | os.PathLike):
 class Predictor:
     """A trained trajectory model with raw-position inputs; see the module docstring."""
 
-    def __init__(self, directory: str | os.PathLike, rate_hz: float | None = None):
+    def __init__(
+        self, directory: str | os.PathLike, rate_hz: float | None = None, compute_dtype: str = "float32"
+    ):
         self.directory = Path(directory)
-        self.fns, self.params, self.meta = load_params(directory)
+        self.fns, self.params, self.meta = load_params(directory, compute_dtype)
         wcfg = C.from_dict(C.WindowConfig, self.meta["window_config"])
         self.t_obs, self.t_fut = wcfg.t_obs, wcfg.t_fut
         self.dt = float(self.meta["dt"])
@@ -172,6 +176,10 @@ class Predictor:
         return out[0] if single else out
 
 
-def load_predictor(directory: str | os.PathLike, rate_hz: float | None = None) -> Predictor:
-    """Load a checkpoint directory as a :class:`Predictor`; ``rate_hz`` refuses a model of another rate."""
-    return Predictor(directory, rate_hz=rate_hz)
+def load_predictor(
+    directory: str | os.PathLike, rate_hz: float | None = None, compute_dtype: str = "float32"
+) -> Predictor:
+    """Load a checkpoint directory as a :class:`Predictor`; ``rate_hz`` refuses a model of another rate;
+    ``compute_dtype`` "bfloat16" runs a DTRT checkpoint's network in bfloat16 (a named option for GPU
+    throughput: Table I ADE within 0.1 mm of float32, ``results/bf16_table1_check.md``)."""
+    return Predictor(directory, rate_hz=rate_hz, compute_dtype=compute_dtype)
