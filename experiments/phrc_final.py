@@ -40,7 +40,7 @@ import tyro
 
 from dtrt_jax import config as C
 from dtrt_jax.controllers import catalog
-from dtrt_jax.fileio import enable_compilation_cache, write_text
+from dtrt_jax.fileio import enable_compilation_cache, read_json_object, write_text
 from dtrt_jax.phrc import chunked, closed_loop, selection
 from dtrt_jax.sim import runner
 from experiments import phrc_ablation as A
@@ -137,14 +137,10 @@ class Candidate(NamedTuple):
 def human_target(dtrt_dir: Path) -> str:
     """The human branch's training target, ``human/meta.json``'s ``data.target`` (`PHRCWindowConfig.target`;
     "arm" where the meta names none, as before that field existed)."""
-    p = Path(dtrt_dir) / "human" / "meta.json"
-    if not p.exists():
-        raise FileNotFoundError(f"{p}: the human branch's meta.json (needed to tell a privileged branch)")
-    try:
-        meta = json.loads(p.read_text())
-    except json.JSONDecodeError as e:
-        raise ValueError(f"{p}: not JSON ({e})") from None
-    data = meta.get("data") if isinstance(meta, dict) else None
+    meta = read_json_object(
+        Path(dtrt_dir) / "human" / "meta.json", "human branch meta.json (privileged or not)"
+    )
+    data = meta.get("data")
     target = data.get("target", "arm") if isinstance(data, dict) else "arm"
     return str(target)
 
@@ -176,15 +172,10 @@ def gather(paths: tuple[Path, ...], log=print) -> tuple[list[Candidate], list[st
             missing.append(str(p))
             log(f"selection: {p} not found, left out")
             continue
-        try:
-            report = json.loads(Path(p).read_text())
-            rows = report["rows"]
-        except (json.JSONDecodeError, KeyError, TypeError) as e:
-            raise ValueError(
-                f"{p}: not an ablation report (experiments/phrc_ablation.py's JSON): {e!r}"
-            ) from None
+        report = read_json_object(p, "ablation report (experiments/phrc_ablation.py's JSON)")
+        rows = report.get("rows")
         if not isinstance(rows, list):
-            raise ValueError(f"{p}: 'rows' is {type(rows).__name__}, expected a list of rows")
+            raise ValueError(f"{p}: not an ablation report: 'rows' is {type(rows).__name__}, expected a list")
         cands += candidates_of(report, Path(p))
     return cands, missing
 
