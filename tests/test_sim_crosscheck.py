@@ -97,6 +97,7 @@ def test_mjx_matches_c_mujoco_float64(x64):
     np.testing.assert_allclose(dsens, 0.0, atol=1e-9)
 
 
+@pytest.mark.slow  # 68 s of the default suite; the gradient through the loop is checked by test_sim_impedance and test_runtime
 def test_own_step_gradient_matches_finite_differences_float64(x64):
     """d(final qpos)/d(handle force) through 100 steps of `mjx_step.step` (constraint rows present, none
     active: exact) by jax.grad vs central differences; mjx.step's own reverse pass is NaN on this model."""
