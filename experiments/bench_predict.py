@@ -144,6 +144,23 @@ def _pipelined(fn, calls: int = 200) -> dict:
 
 
 _COST_KEYS = ("flops", "bytes accessed", "transcendentals")
+
+
+def _batch_rows(out: dict, key: str, fn, hb) -> jax.stages.Compiled:
+    """``out[key]`` (fetched latency and windows/s), ``out[key + "_pipelined"]`` and ``out[key + "_cost"]``
+    (XLA's estimate: flops, bytes accessed) of the compiled ``fn`` at the batch ``hb``; returns the compiled
+    program."""
+    n = hb.past_pos.shape[0]
+    lat = _latency(lambda: fn(hb), 50 if jax.default_backend() != "cpu" else 5, warmup=2)
+    out[key] = {**lat, "windows_per_s": n / (lat["mean_ms"] / 1e3)}
+    out[key + "_pipelined"] = _pipelined(lambda: fn(hb), 20)
+    compiled = fn.lower(hb).compile()
+    cost = compiled.cost_analysis()
+    cost = cost[0] if isinstance(cost, list) else cost
+    out[key + "_cost"] = {k: float(v) for k, v in (cost or {}).items() if k in _COST_KEYS}
+    return compiled
+
+
 _BOOKKEEPING = {"parameter", "constant", "get-tuple-element", "tuple", "bitcast"}
 
 
@@ -238,13 +255,7 @@ def bench_model(name: str, a: Config) -> dict:
         out["best_of_20_b1"] = _latency(lambda: smp(params, h1, key, 20), max(a.calls // 4, 50))
     lat_b = _latency(lambda: ml(params, hb), 50 if jax.default_backend() != "cpu" else 5, warmup=2)
     out["most_likely_b4096"] = {**lat_b, "windows_per_s": 4096 / (lat_b["mean_ms"] / 1e3)}
-    lat_b = _latency(lambda: baked(hb), 50 if jax.default_backend() != "cpu" else 5, warmup=2)
-    out["most_likely_b4096_baked"] = {**lat_b, "windows_per_s": 4096 / (lat_b["mean_ms"] / 1e3)}
-    out["most_likely_b4096_baked_pipelined"] = _pipelined(lambda: baked(hb), 20)
-    compiled_b = baked.lower(hb).compile()
-    cost = compiled_b.cost_analysis()
-    cost = cost[0] if isinstance(cost, list) else cost  # XLA's estimate: flops, bytes accessed
-    out["most_likely_b4096_baked_cost"] = {k: float(v) for k, v in (cost or {}).items() if k in _COST_KEYS}
+    compiled_b = _batch_rows(out, "most_likely_b4096_baked", baked, hb)
     if a.hlo_dir is not None:
         write_text(
             a.hlo_dir / f"{name}_most_likely_b4096_baked_{jax.default_backend()}.hlo.txt",
@@ -256,14 +267,7 @@ def bench_model(name: str, a: Config) -> dict:
         half = registry.build(name, cfg, stats, 8, 12, dt, compute_dtype="bfloat16")
         baked16 = jax.jit(lambda h: half.most_likely(params, h))
         out["most_likely_b1_baked_bf16_pipelined"] = _pipelined(lambda: baked16(h1))
-        lat_b = _latency(lambda: baked16(hb), 50 if jax.default_backend() != "cpu" else 5, warmup=2)
-        out["most_likely_b4096_baked_bf16"] = {**lat_b, "windows_per_s": 4096 / (lat_b["mean_ms"] / 1e3)}
-        out["most_likely_b4096_baked_bf16_pipelined"] = _pipelined(lambda: baked16(hb), 20)
-        cost = baked16.lower(hb).compile().cost_analysis()
-        cost = cost[0] if isinstance(cost, list) else cost
-        out["most_likely_b4096_baked_bf16_cost"] = {
-            k: float(v) for k, v in (cost or {}).items() if k in _COST_KEYS
-        }
+        _batch_rows(out, "most_likely_b4096_baked_bf16", baked16, hb)
 
     # Training throughput at batch 256 on synthetic windows of the right shapes.
     tc = C.TrainConfig(batch_size=256, steps_per_call=50)

@@ -9,7 +9,7 @@
 #           -> bench_care_gpu.json
 #   controller  bench_controller at 4096 episodes x 200 ticks (the controllers without physics) -> bench_controller_gpu.json
 #   sweep   the kappa/alpha sweep with DTRT, 1024 scenes x 15 settings (MJX), once per $SWEEP_RUNS entry (cold
-#           or warm compilation cache, XLA autotuning on or off), walls and chunk times -> misc.tgz
+#           or warm compilation cache, XLA autotuning on or off), walls and chunk times -> sweep_gpu_cache.json, misc.tgz
 #   diffalpha  experiments/differentiable_alpha.py (check, tune, evaluate; float32 matmuls at full precision)
 #           from an empty results/diffalpha (the committed one is another loop's) -> diffalpha.tgz
 #   grad    dW/dalpha through the loop on 256 scenes x 10 s (one call, compile and run timed), once per $GRAD_RUNS
@@ -66,7 +66,8 @@ for stage in ${STAGES:-sim predict care sweep grad}; do
         echo "$name cache=$cache flags=$flags wall_s=$(python3 -c "import time; print(round(time.time() - $t0, 1))")" \
           | tee -a "$MISC/sweep_walls.txt"
         rm -rf "$MISC/sweep_$name/sweep_chunks"  # the per-episode chunks stay on the device; the tables come back
-      done ;;
+      done
+      python3 experiments/sweep_walls.py --misc "$MISC" --out "$OUT/sweep_gpu_cache.json" ;;
     diffalpha)
       rm -rf results/diffalpha
       JAX_DEFAULT_MATMUL_PRECISION=highest timeout $(( L - 20 )) python3 experiments/differentiable_alpha.py \

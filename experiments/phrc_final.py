@@ -43,6 +43,7 @@ from dtrt_jax.controllers import catalog
 from dtrt_jax.fileio import enable_compilation_cache, read_json_object, write_text
 from dtrt_jax.phrc import chunked, closed_loop, selection
 from dtrt_jax.sim import runner
+from dtrt_jax.training import checkpoint
 from experiments import phrc_ablation as A
 
 SCENARIOS = {
@@ -135,14 +136,11 @@ class Candidate(NamedTuple):
 
 
 def human_target(dtrt_dir: Path) -> str:
-    """The human branch's training target, ``human/meta.json``'s ``data.target`` (`PHRCWindowConfig.target`;
-    "arm" where the meta names none, as before that field existed)."""
-    meta = read_json_object(
-        Path(dtrt_dir) / "human" / "meta.json", "human branch meta.json (privileged or not)"
-    )
-    data = meta.get("data")
-    target = data.get("target", "arm") if isinstance(data, dict) else "arm"
-    return str(target)
+    """The human branch's training target, its checkpoint meta's ``data.target`` (written by
+    `training.estimators` from `PHRCWindowConfig.target`; "arm" where the meta names none, as before that
+    field existed)."""
+    data = checkpoint.read_meta(Path(dtrt_dir) / "human").get("data")
+    return str(data.get("target", "arm")) if isinstance(data, dict) else "arm"
 
 
 def candidates_of(report: dict, path: Path) -> list[Candidate]:

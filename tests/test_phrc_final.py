@@ -8,6 +8,7 @@ import pytest
 
 from dtrt_jax import config as C
 from dtrt_jax.phrc import selection
+from dtrt_jax.training import checkpoint
 from experiments import phrc_final as F
 
 
@@ -33,7 +34,11 @@ def row(name, human="dtrt", robot="dtrt", world="published", **a):
 def branches(tmp_path, name, target=None):
     d = tmp_path / name
     (d / "human").mkdir(parents=True)
-    meta = {"data": {"target": target}} if target else {"data": {}}
+    meta = {
+        "format": checkpoint.FORMAT,
+        "version": checkpoint.VERSION,
+        "data": {"target": target} if target else {},
+    }
     (d / "human" / "meta.json").write_text(json.dumps(meta))
     return d
 
